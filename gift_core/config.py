@@ -1,0 +1,240 @@
+"""Typed, validated params. A misspelled key or an impossible value fails on load, naming the key.
+
+`load_params()` reads params.yaml, deep-merges an optional profile overlay (profiles/<name>.yaml,
+selected by argument or $GIFT_PROFILE) and validates the result into `Params`.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+class ConfigError(ValueError):
+    """A params file that does not validate. The message names every offending key."""
+
+
+class Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class DatasetParams(Section):
+    benchmark: str = "tabletop"
+    task_families: list[str] = Field(min_length=1)
+    setting: Literal["visual_matching", "variant_aggregation"] = "visual_matching"
+    episodes_per_task: int = Field(ge=2)
+    image_size: int = Field(ge=32, le=512)
+    wrist_camera: bool = False
+    seed: int = Field(ge=0)
+    train_fraction: float = Field(gt=0.0, lt=1.0)
+
+
+class EncoderParams(Section):
+    image: Literal["mobilenet_v2"] = "mobilenet_v2"
+    text: Literal["all-minilm-l6-v2"] = "all-minilm-l6-v2"
+
+
+class TrainParams(Section):
+    epochs: int = Field(ge=1)
+    batch_size: int = Field(ge=1)
+    lr: float = Field(gt=0.0, lt=1.0)
+
+
+class FinetuneParams(TrainParams):
+    schedule: Literal["constant"] = "constant"
+    variants: list[str] = Field(min_length=1)
+
+
+class VariantParams(Section):
+    goal: bool = True
+    semantic_contrast: bool = True
+    injection: Literal["zeroconv", "film", "cross_attn"] = "zeroconv"
+    use_language: bool = True
+
+
+class EditorPretrainParams(Section):
+    vae_steps: int = Field(ge=1)
+    transformer_steps: int = Field(ge=1)
+    batch_size: int = Field(ge=1)
+    lr: float = Field(gt=0.0, lt=1.0)
+
+
+class LoraParams(Section):
+    rank: int = Field(ge=1)
+    alpha: float = Field(gt=0.0)
+    init: Literal["gaussian", "default"] = "gaussian"
+    epochs: int = Field(ge=1)
+    batch_size: int = Field(ge=1)
+    grad_accum: int = Field(ge=1)
+    lr: float = Field(gt=0.0, lt=1.0)
+    text_dropout: float = Field(ge=0.0, le=1.0)
+    image_dropout: float = Field(ge=0.0, le=1.0)
+
+
+class EditorParams(Section):
+    base: str = "embedded"
+    resolution: int = Field(ge=16, le=1024)
+    steps: int = Field(ge=1)
+    turbo_steps: int = Field(ge=1)
+    alpha: float = Field(ge=0.0, le=1.0)
+    inject_frac: float = Field(ge=0.0, le=1.0)
+    guidance_scale: float = Field(ge=0.0)
+    dtype: Literal["float32", "bfloat16", "float16"] = "float32"
+    gradient_checkpointing: bool = False
+    cpu_offload: bool = False
+    pretrain: EditorPretrainParams
+    lora: LoraParams
+
+    @field_validator("resolution")
+    @classmethod
+    def _multiple_of_16(cls, value: int) -> int:
+        if value % 16:
+            raise ValueError("must be a multiple of 16 (VAE factor 8 times the 2x2 patch)")
+        return value
+
+
+GOAL_SOURCES = ("gt", "ours", "turbo", "susie", "degraded")
+
+
+class GoalParams(Section):
+    sources: list[Literal["gt", "ours", "turbo", "susie", "degraded"]] = Field(min_length=1)
+    seeds: list[int] = Field(min_length=1)
+    degraded: Literal["blur_noise", "other_task"] = "blur_noise"
+
+
+class EvaluateParams(Section):
+    benchmarks: list[str] = Field(min_length=1)
+    settings: list[Literal["visual_matching", "variant_aggregation"]] = Field(min_length=1)
+    trials_per_task: int = Field(ge=1)
+    seed_offset: int = Field(ge=0)
+    workers: int = Field(ge=1)
+    source: Literal["gt", "ours", "turbo", "susie", "degraded"] = "ours"
+    seed: int = 42
+
+
+class AblationParams(Section):
+    backbone: str
+    setting: Literal["visual_matching", "variant_aggregation"] = "visual_matching"
+    injection: list[str]
+    modality: list[str]
+    goal_quality: list[Literal["gt", "ours", "turbo", "susie", "degraded"]]
+    seeds: list[int]
+
+
+class TrackingParams(Section):
+    uri: str = "sqlite:///mlflow/mlflow.db"
+    experiment: str = "gift"
+
+
+class OrchestrationParams(Section):
+    task_runner: Literal["thread", "dask", "ray"] = "thread"
+    retries: int = Field(ge=0, le=10)
+
+
+class Params(Section):
+    profile: str
+    seed: int = Field(ge=0)
+    dataset: DatasetParams
+    encoders: EncoderParams
+    backbones: list[str] = Field(min_length=1)
+    pretrain: TrainParams
+    finetune: FinetuneParams
+    variants: dict[str, VariantParams]
+    editor: EditorParams
+    goals: GoalParams
+    evaluate: EvaluateParams
+    ablations: AblationParams
+    tracking: TrackingParams
+    orchestration: OrchestrationParams
+
+    @model_validator(mode="after")
+    def _cross_references(self) -> "Params":
+        for key, names in (
+            ("finetune.variants", self.finetune.variants),
+            ("ablations.injection", self.ablations.injection),
+            ("ablations.modality", self.ablations.modality),
+        ):
+            unknown = [n for n in names if n not in self.variants]
+            if unknown:
+                raise ValueError(f"{key}: unknown variant(s) {unknown}; defined: {sorted(self.variants)}")
+        if self.ablations.backbone not in self.backbones:
+            raise ValueError(f"ablations.backbone: {self.ablations.backbone!r} is not in backbones {self.backbones}")
+        if self.editor.turbo_steps > self.editor.steps:
+            raise ValueError("editor.turbo_steps: must not exceed editor.steps")
+        return self
+
+    def hash(self) -> str:
+        """Stable hash of the validated params (tagged on every MLflow run)."""
+        blob = json.dumps(self.model_dump(mode="json"), sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def deep_merge(base: dict, overlay: dict) -> dict:
+    merged = copy.deepcopy(base)
+    for key, value in overlay.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = deep_merge(merged[key], value)
+        else:
+            merged[key] = copy.deepcopy(value)
+    return merged
+
+
+def _format_errors(error: ValidationError, source: str) -> str:
+    lines = [f"invalid params in {source}:"]
+    for item in error.errors():
+        key = ".".join(str(p) for p in item["loc"]) or "<root>"
+        message = item["msg"]
+        if item["type"] == "extra_forbidden":
+            message = "unknown key (misspelled?)"
+        elif item["type"] == "missing":
+            message = "required key is missing"
+        lines.append(f"  {key}: {message}")
+    return "\n".join(lines)
+
+
+def validate_params(raw: dict, source: str = "<dict>") -> Params:
+    try:
+        return Params.model_validate(raw)
+    except ValidationError as error:
+        raise ConfigError(_format_errors(error, source)) from None
+
+
+def read_yaml(path: Path) -> dict:
+    if not path.exists():
+        raise ConfigError(f"params file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as error:
+        raise ConfigError(f"{path} is not valid YAML: {error}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping")
+    return data
+
+
+def profile_path(name: str, root: Path = REPO_ROOT) -> Path:
+    path = root / "profiles" / f"{name}.yaml"
+    if not path.exists():
+        known = sorted(p.stem for p in (root / "profiles").glob("*.yaml"))
+        raise ConfigError(f"unknown profile {name!r}; known profiles: {known}")
+    return path
+
+
+def load_params(path: str | Path | None = None, profile: str | None = None) -> Params:
+    """Load params.yaml (default: the repo's), overlaid with a profile if one is named."""
+    path = Path(path) if path else Path.cwd() / "params.yaml"
+    raw = read_yaml(path)
+    profile = profile if profile is not None else os.environ.get("GIFT_PROFILE") or None
+    source = str(path)
+    if profile:
+        raw = deep_merge(raw, read_yaml(profile_path(profile, path.parent)))
+        source = f"{path} + profiles/{profile}.yaml"
+    return validate_params(raw, source)

@@ -1,0 +1,1 @@
+"""LeRobot-format datasets, splits, and (first frame, last frame, instruction) triples."""

@@ -1,0 +1,57 @@
+"""The benchmark contract every simulator adapter implements.
+
+An environment follows gymnasium's API:
+- `reset(seed=..., options=None) -> (obs, info)`; `step(action) -> (obs, reward, terminated, truncated, info)`.
+- `obs` is a dict: "image" uint8 (H, W, 3) from the third-person camera, "state" float32 (state_dim,),
+  and "wrist_image" uint8 (H, W, 3) when the wrist camera is on.
+- `action` is float32 (7,): end-effector delta (dx, dy, dz, droll, dpitch, dyaw) in [-1, 1] (scaled by the
+  benchmark to metres / radians per control step) and gripper in [-1, 1] (-1 open, +1 closed).
+- `info` always has "instruction" (str), "task" (str: the task family or task name) and "success" (bool).
+- `terminated` is True on success; `truncated` is True at `max_episode_steps`.
+The same seed gives byte-identical frames and states.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import gymnasium as gym
+import numpy as np
+
+SETTINGS = ("visual_matching", "variant_aggregation")
+ACTION_DIM = 7
+
+ExpertPolicy = Callable[[dict], np.ndarray]
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One reproducible episode: a benchmark task, an evaluation setting and a seed."""
+
+    benchmark: str
+    task: str
+    setting: str
+    seed: int
+
+    @property
+    def key(self) -> str:
+        return f"{self.benchmark}/{self.task}/{self.setting}/{self.seed}"
+
+
+class Benchmark(Protocol):
+    """What the registry hands out for each benchmark name."""
+
+    name: str
+    state_dim: int
+    max_episode_steps: int
+
+    def task_names(self) -> list[str]:
+        """Every task (family) this benchmark offers."""
+
+    def make_env(self, task: str, setting: str = "visual_matching", image_size: int = 128,
+                 wrist_camera: bool = False) -> gym.Env:
+        """A gymnasium env for one task. Unknown task or setting raises ValueError listing valid ones."""
+
+    def expert(self, env: gym.Env) -> ExpertPolicy:
+        """A scripted expert for `env` (privileged state allowed): obs -> action. Call after reset."""
