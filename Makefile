@@ -1,0 +1,56 @@
+# gift: `make pipeline` reproduces the embedded experiment matrix; `make test` runs the test suite.
+SHELL := /bin/bash
+.DEFAULT_GOAL := help
+APT_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libosmesa6
+VENV = $(shell scripts/setup_env.sh)
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+export HF_HUB_OFFLINE := 1
+export TRANSFORMERS_OFFLINE := 1
+export PREFECT_HOME := $(CURDIR)/.prefect
+export PREFECT_SERVER_ANALYTICS_ENABLED := false
+export PREFECT_LOGGING_LEVEL ?= WARNING
+export MLFLOW_ALLOW_FILE_STORE := true
+export PYTHONPATH := $(CURDIR)
+RUN = PATH="$(VENV)/bin:$$PATH"
+PREFECT_PORT ?= 4200
+MLFLOW_PORT ?= 5000
+
+help:
+	@echo "make pipeline  install (once) and run dvc repro on the embedded default"
+	@echo "make test      install (once) and run the test suite"
+	@echo "make test-fast the fast unit tests only"
+	@echo "make bench     run the bench/ scripts"
+	@echo "make serve     local Prefect server on 127.0.0.1:$(PREFECT_PORT) serving the deployments"
+	@echo "make ui        MLflow UI on 127.0.0.1:$(MLFLOW_PORT)"
+
+system-deps:
+	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then echo "[setup] apt-get install$$missing"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; fi
+
+setup: system-deps
+	@scripts/setup_env.sh >/dev/null
+	@git config user.email >/dev/null || git config user.email "gift@localhost"
+	@git config user.name >/dev/null || git config user.name "gift"
+	@[ -d .dvc ] || $(RUN) dvc init -q
+
+pipeline: setup
+	$(RUN) python -m tasks.cli pipeline
+
+test: setup
+	$(RUN) python -m pytest -q -p no:cacheprovider tests
+
+test-fast: setup
+	$(RUN) python -m pytest -q -m "not slow" tests
+
+bench: setup
+	@for b in bench/*.py; do echo "== $$b"; $(RUN) python $$b || exit 1; done
+
+serve: setup
+	$(RUN) python -m flows.serve --port $(PREFECT_PORT)
+
+ui: setup
+	$(RUN) mlflow ui --backend-store-uri sqlite:///mlflow/mlflow.db --host 127.0.0.1 --port $(MLFLOW_PORT)
+
+.PHONY: help system-deps setup pipeline test test-fast bench serve ui

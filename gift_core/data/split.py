@@ -1,0 +1,78 @@
+"""Deterministic train/eval split by episode, stratified by task family, plus the editor's triples."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from gift_core.data.episodes import Episode
+from gift_core.data.format import FRAMES_DIR, MANIFEST, TRIPLES
+
+
+def split_episodes(tasks: list[str], train_fraction: float, seed: int) -> dict[str, list[int]]:
+    """Split episode indices per task family; every family keeps at least one episode on each side."""
+    rng = np.random.default_rng(seed)
+    train, evaluation = [], []
+    for family in sorted(set(tasks)):
+        indices = np.array([i for i, t in enumerate(tasks) if t == family])
+        if len(indices) < 2:
+            raise ValueError(f"task family {family!r} has {len(indices)} episode(s); a split needs at least 2")
+        rng.shuffle(indices)
+        n_eval = min(len(indices) - 1, max(1, round(len(indices) * (1.0 - train_fraction))))
+        evaluation += indices[:n_eval].tolist()
+        train += indices[n_eval:].tolist()
+    return {"train": sorted(train), "eval": sorted(evaluation)}
+
+
+def write_split(episodes: list[Episode], indices: list[int], out_dir: Path, *, dataset: str,
+                train_fraction: float, seed: int) -> dict:
+    """Write manifest.json, triples_{train,eval}.jsonl and the first/last frames, atomically as a folder."""
+    out_dir = Path(out_dir)
+    partial = out_dir.with_name(out_dir.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    (partial / FRAMES_DIR).mkdir(parents=True)
+    parts = split_episodes([e.task for e in episodes], train_fraction, seed)
+    by_position = {"train": set(parts["train"]), "eval": set(parts["eval"])}
+    manifest = {"dataset": dataset, "seed": seed, "train_fraction": train_fraction}
+    for part, positions in by_position.items():
+        rows = []
+        for position in sorted(positions):
+            episode, index = episodes[position], indices[position]
+            names = {}
+            for which, image in (("first", episode.first_image), ("last", episode.goal_image)):
+                names[which] = f"{FRAMES_DIR}/{index:06d}_{which}.png"
+                Image.fromarray(image).save(partial / names[which])
+            rows.append({"episode_index": index, "task": episode.task, "instruction": episode.instruction,
+                         "seed": episode.seed, **names})
+        (partial / TRIPLES.format(part=part)).write_text("".join(json.dumps(r) + "\n" for r in rows))
+        manifest[part] = [r["episode_index"] for r in rows]
+    (partial / MANIFEST).write_text(json.dumps(manifest, indent=1))
+    if out_dir.exists():
+        shutil.rmtree(out_dir)
+    partial.rename(out_dir)
+    return manifest
+
+
+def read_manifest(split_dir: Path) -> dict:
+    path = Path(split_dir) / MANIFEST
+    if not path.exists():
+        raise FileNotFoundError(f"split manifest missing: {path} (run the split stage)")
+    return json.loads(path.read_text())
+
+
+def read_triples(split_dir: Path, part: str) -> list[dict]:
+    """Rows of triples_{part}.jsonl with `first`/`last` resolved to absolute paths."""
+    if part not in ("train", "eval"):
+        raise ValueError(f"unknown split part {part!r}; valid: ['train', 'eval']")
+    path = Path(split_dir) / TRIPLES.format(part=part)
+    if not path.exists():
+        raise FileNotFoundError(f"triples missing: {path} (run the split stage)")
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    for row in rows:
+        row["first"] = str(Path(split_dir) / row["first"])
+        row["last"] = str(Path(split_dir) / row["last"])
+    return rows

@@ -1,0 +1,173 @@
+"""Meta-World (PyPI `metaworld` 3.x) behind the benchmark contract: the MT10 tasks, scripted experts.
+
+Look: the `corner2` camera moved closer to the table as in lerobot's integration, rendered by our own
+`mujoco.Renderer` at `image_size` px with shadows and multisampling off (speed), then flipped on both
+axes (that camera renders upside down). Gymnasium's MujocoRenderer is not used: it never makes its GL
+context current, so an env built after another was closed renders black frames.
+
+Seeding: `reset(seed=s)` seeds the env's own generator, which draws the task variation (object and
+goal positions, `_last_rand_vec`), so the same seed gives byte-identical frames and states.
+
+Settings: `visual_matching` is Meta-World's one look. `variant_aggregation` keeps the physics and
+perturbs the look per episode, drawn from the reset seed: light intensities and material colours.
+
+Actions: ours are 7-D (dx, dy, dz, droll, dpitch, dyaw, gripper); Meta-World takes (dx, dy, dz,
+gripper effort) with the same sign (+1 closes). The rotation dims are ignored.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import metaworld.policies
+import mujoco
+import numpy as np
+from gymnasium import spaces
+from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+
+from gift_core.sim.base import ACTION_DIM, SETTINGS, ExpertPolicy
+
+# task -> (instruction, scripted expert class in metaworld.policies). The instructions are lerobot
+# 0.4.4's TASK_DESCRIPTIONS (lerobot/envs/metaworld_config.json); the tasks are Meta-World's MT10.
+TASKS: dict[str, tuple[str, str]] = {
+    "reach-v3": ("Reach a goal position", "SawyerReachV3Policy"),
+    "push-v3": ("Push the puck to a goal", "SawyerPushV3Policy"),
+    "pick-place-v3": ("Pick and place a puck to a goal", "SawyerPickPlaceV3Policy"),
+    "door-open-v3": ("Open a door with a revolving joint", "SawyerDoorOpenV3Policy"),
+    "drawer-open-v3": ("Open a drawer", "SawyerDrawerOpenV3Policy"),
+    "drawer-close-v3": ("Push and close a drawer", "SawyerDrawerCloseV3Policy"),
+    "button-press-topdown-v3": ("Press a button from the top", "SawyerButtonPressTopdownV3Policy"),
+    "peg-insert-side-v3": ("Insert a peg sideways", "SawyerPegInsertionSideV3Policy"),
+    "window-open-v3": ("Push and open a window", "SawyerWindowOpenV3Policy"),
+    "window-close-v3": ("Push and close a window", "SawyerWindowCloseV3Policy"),
+}
+
+CAMERA = "corner2"
+CAMERA_POS = (0.75, 0.075, 0.7)      # lerobot's closer placement of corner2
+WRIST_CAMERA = "gripperPOV"
+STATE_DIM = 8                        # hand xyz, gripper opening, zero padding
+MAX_EPISODE_STEPS = 200
+
+# The experts' P-controllers saturate on purpose; Meta-World clips and warns on every step.
+warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high", module="metaworld")
+
+
+class MetaWorldEnv(gym.Env):
+    """One Meta-World task with image + state observations and 7-D actions."""
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, task: str, setting: str = "visual_matching", image_size: int = 128,
+                 wrist_camera: bool = False, max_episode_steps: int = MAX_EPISODE_STEPS):
+        if task not in TASKS:
+            raise ValueError(f"unknown Meta-World task {task!r}; valid: {list(TASKS)}")
+        if setting not in SETTINGS:
+            raise ValueError(f"unknown setting {setting!r}; valid settings: {list(SETTINGS)}")
+        self.task, self.setting, self.wrist_camera = task, setting, wrist_camera
+        self.instruction = TASKS[task][0]
+        self.max_episode_steps = max_episode_steps
+
+        self._env = ALL_V3_ENVIRONMENTS[task](render_mode=None)
+        if not 0 < image_size <= self._env.model.vis.global_.offwidth:
+            raise ValueError(f"image_size {image_size} must be in 1..{self._env.model.vis.global_.offwidth}")
+        if max_episode_steps > self._env.max_path_length:
+            raise ValueError(f"max_episode_steps {max_episode_steps} exceeds Meta-World's {self._env.max_path_length}")
+        self._env._partially_observable = False     # goal position in the observation (the experts read it)
+        del self._env.sawyer_observation_space      # cached at construction with the goal hidden
+        self._env._freeze_rand_vec = False          # a new task variation at every reset...
+        self._env.seeded_rand_vec = True            # ...drawn from the env's seeded generator
+        self._env._set_task_called = True
+        model = self._env.model
+        model.cam_pos[model.camera(CAMERA).id] = CAMERA_POS
+        model.vis.quality.offsamples = 0
+        self._base_look = (model.light_diffuse.copy(), model.vis.headlight.ambient.copy(), model.mat_rgba.copy())
+
+        self._renderer = mujoco.Renderer(model, image_size, image_size)
+        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        self.raw_obs: np.ndarray | None = None
+        self._steps = 0
+
+        image = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+        obs_spaces = {"image": image, "state": spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float32)}
+        if wrist_camera:
+            obs_spaces["wrist_image"] = image
+        self.observation_space = spaces.Dict(obs_spaces)
+        self.action_space = spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
+
+    def _render(self, camera: str) -> np.ndarray:
+        self._renderer.update_scene(self._env.data, camera=camera)
+        return self._renderer.render()
+
+    def _observation(self) -> dict:
+        image = self._render(CAMERA)[::-1, ::-1]
+        state = np.zeros(STATE_DIM, np.float32)
+        state[:4] = self.raw_obs[:4]
+        obs = {"image": np.ascontiguousarray(image), "state": state}
+        if self.wrist_camera:
+            obs["wrist_image"] = self._render(WRIST_CAMERA)
+        return obs
+
+    def _info(self, success: bool) -> dict:
+        return {"instruction": self.instruction, "task": self.task, "success": success}
+
+    def _set_look(self, rng: np.random.Generator | None) -> None:
+        """Restore Meta-World's look; with `rng`, scale light intensities and tint every material."""
+        light_diffuse, headlight_ambient, mat_rgba = (v.copy() for v in self._base_look)
+        if rng is not None:
+            light_diffuse *= rng.uniform(0.4, 1.6)
+            headlight_ambient *= rng.uniform(0.4, 1.6)
+            mat_rgba[:, :3] *= rng.uniform(0.6, 1.3, size=(len(mat_rgba), 3))
+        model = self._env.model
+        model.light_diffuse[:] = light_diffuse
+        model.vis.headlight.ambient[:] = headlight_ambient
+        model.mat_rgba[:] = np.clip(mat_rgba, 0.0, 1.0)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        super().reset(seed=seed)
+        if seed is not None:
+            self._env.seed(seed)
+        self.raw_obs, _ = self._env.reset()
+        self._set_look(np.random.default_rng([seed or 0, 1]) if self.setting == "variant_aggregation" else None)
+        self._steps = 0
+        return self._observation(), self._info(False)
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
+        action = np.asarray(action, dtype=np.float32)
+        if action.shape != (ACTION_DIM,):
+            raise ValueError(f"action must have shape ({ACTION_DIM},), got {action.shape}")
+        mw_action = np.clip(action[[0, 1, 2, 6]], -1.0, 1.0)
+        self.raw_obs, reward, _, _, mw_info = self._env.step(mw_action)
+        self._steps += 1
+        success = bool(mw_info["success"])
+        return self._observation(), float(reward), success, self._steps >= self.max_episode_steps, self._info(success)
+
+    def close(self) -> None:
+        self._renderer.close()
+        self._env.close()
+
+
+class MetaWorldBenchmark:
+    """The registry's `metaworld` entry: MT10 with lerobot's instructions and Meta-World's experts."""
+
+    name = "metaworld"
+    state_dim = STATE_DIM
+    max_episode_steps = MAX_EPISODE_STEPS
+
+    def task_names(self) -> list[str]:
+        return list(TASKS)
+
+    def make_env(self, task: str, setting: str = "visual_matching", image_size: int = 128,
+                 wrist_camera: bool = False) -> MetaWorldEnv:
+        return MetaWorldEnv(task, setting, image_size, wrist_camera, self.max_episode_steps)
+
+    def expert(self, env: gym.Env) -> ExpertPolicy:
+        """Meta-World's scripted policy for the task, reading the env's full 39-D observation."""
+        mw_env: MetaWorldEnv = env.unwrapped
+        policy = getattr(metaworld.policies, TASKS[mw_env.task][1])()
+
+        def act(obs: dict) -> np.ndarray:
+            dx, dy, dz, grip = np.clip(policy.get_action(mw_env.raw_obs), -1.0, 1.0)
+            return np.array([dx, dy, dz, 0.0, 0.0, 0.0, grip], dtype=np.float32)
+
+        return act

@@ -1,0 +1,22 @@
+# Overlay on params.yaml: the paper's scale (appendix A). Validated by the tests, not run on this machine.
+profile: paper
+dataset:
+  image_size: 224
+  episodes_per_task: 1000
+pretrain: {epochs: 1, batch_size: 256, lr: 1.0e-5}     # public checkpoints stand here at paper scale
+finetune: {epochs: 1, batch_size: 256, lr: 1.0e-5, schedule: constant}
+editor:
+  base: black-forest-labs/FLUX.1-Fill-dev
+  resolution: 512
+  steps: 20
+  turbo_steps: 4
+  alpha: 0.5
+  inject_frac: 0.25
+  dtype: bfloat16
+  gradient_checkpointing: true
+  cpu_offload: true
+  lora: {rank: 32, alpha: 32, init: gaussian, epochs: 3, batch_size: 6, grad_accum: 6, lr: 1.0e-4,
+         text_dropout: 0.1, image_dropout: 0.1}
+evaluate:
+  trials_per_task: 24
+  workers: 8

@@ -1,0 +1,22 @@
+# Overlay on params.yaml: the whole graph in a few minutes (the test suite's profile).
+profile: smoke
+dataset:
+  task_families: [pick, drawer]
+  episodes_per_task: 6
+  image_size: 128
+pretrain: {epochs: 2, batch_size: 32}
+finetune: {batch_size: 16}
+backbones: [mini-cogact]
+editor:
+  resolution: 32
+  steps: 4
+  turbo_steps: 2
+  pretrain: {vae_steps: 20, transformer_steps: 20, batch_size: 4}
+  lora: {epochs: 1, batch_size: 2, grad_accum: 1}
+evaluate:
+  benchmarks: [tabletop]
+  settings: [visual_matching]
+  trials_per_task: 2
+  workers: 1
+ablations:
+  backbone: mini-cogact

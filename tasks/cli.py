@@ -1,0 +1,111 @@
+"""The `gift` command: run one stage (what dvc.yaml calls), show the setup, run the whole pipeline."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import subprocess
+import sys
+from typing import Optional
+
+import typer
+
+from gift_core.config import ConfigError, load_params
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
+
+# stage name -> "module:function". Each function takes (params, **stage options).
+STAGES = {
+    "make_dataset": "tasks.make_dataset:make_dataset",
+    "split": "tasks.split:split",
+    "features": "tasks.features:features",
+    "editor_pretrain": "tasks.editor:editor_pretrain",
+    "editor_lora": "tasks.editor:editor_lora",
+    "editor_susie": "tasks.editor:editor_susie",
+    "goals": "tasks.goals:goals",
+    "edit_quality": "tasks.goals:edit_quality",
+    "pretrain": "tasks.policy:pretrain",
+    "finetune": "tasks.policy:finetune",
+    "evaluate": "tasks.evaluate:evaluate",
+    "overhead": "tasks.evaluate:overhead",
+    "report": "tasks.report:report",
+}
+
+
+def _load(params_file: Optional[str], profile: Optional[str]):
+    try:
+        return load_params(params_file, profile)
+    except ConfigError as error:
+        typer.secho(str(error), fg="red", err=True)
+        raise typer.Exit(2)
+
+
+def stage_function(name: str):
+    if name not in STAGES:
+        raise typer.BadParameter(f"unknown stage {name!r}; stages: {sorted(STAGES)}")
+    module, function = STAGES[name].split(":")
+    task = getattr(importlib.import_module(module), function)
+    return getattr(task, "fn", task)  # the Prefect task's plain body: DVC runs it with no Prefect API
+
+
+@app.command("run-stage")
+def run_stage(
+    name: str = typer.Argument(..., help=f"one of: {', '.join(STAGES)}"),
+    backbone: Optional[str] = typer.Option(None),
+    variant: Optional[str] = typer.Option(None),
+    benchmark: Optional[str] = typer.Option(None),
+    setting: Optional[str] = typer.Option(None),
+    source: Optional[str] = typer.Option(None),
+    seed: Optional[int] = typer.Option(None),
+    params_file: Optional[str] = typer.Option(None, "--params", help="params.yaml to load (default: ./params.yaml)"),
+    profile: Optional[str] = typer.Option(None, help="overlay profiles/<name>.yaml (default: $GIFT_PROFILE)"),
+):
+    """Run one pipeline stage (dvc.yaml's commands call this)."""
+    function = stage_function(name)
+    params = _load(params_file, profile)
+    options = {k: v for k, v in dict(backbone=backbone, variant=variant, benchmark=benchmark, setting=setting,
+                                     source=source, seed=seed).items() if v is not None}
+    try:
+        result = function(params, **options)
+    except (ValueError, FileNotFoundError, RuntimeError) as error:
+        typer.secho(f"stage {name} failed: {error}", fg="red", err=True)
+        raise typer.Exit(1)
+    if result is not None:
+        typer.echo(json.dumps(result, indent=1, default=str)[:4000])
+
+
+@app.command()
+def info(params_file: Optional[str] = typer.Option(None, "--params"), profile: Optional[str] = typer.Option(None)):
+    """Show versions, the validated params and the stages."""
+    import mujoco
+    import torch
+
+    params = _load(params_file, profile)
+    typer.echo(f"gift profile={params.profile} params_hash={params.hash()}")
+    typer.echo(f"python {sys.version.split()[0]}  torch {torch.__version__}  mujoco {mujoco.__version__}  "
+               f"MUJOCO_GL={os.environ.get('MUJOCO_GL', '(unset)')}")
+    typer.echo(f"backbones: {', '.join(params.backbones)}")
+    typer.echo(f"benchmarks: {', '.join(params.evaluate.benchmarks)}  settings: {', '.join(params.evaluate.settings)}")
+    typer.echo(f"tracking: {params.tracking.uri}")
+    typer.echo(f"stages: {', '.join(STAGES)}")
+
+
+@app.command()
+def pipeline(
+    targets: list[str] = typer.Argument(None, help="dvc targets (default: everything)"),
+    profile: Optional[str] = typer.Option(None),
+    force: bool = typer.Option(False, help="pass --force to dvc repro"),
+):
+    """`dvc repro` inside one MLflow parent run, so every stage run nests under it."""
+    from tasks.tracking import pipeline_run
+
+    params = _load(None, profile)
+    with pipeline_run(params, f"pipeline-{params.profile}"):
+        command = ["dvc", "repro", *(["--force"] if force else []), *(targets or [])]
+        code = subprocess.call(command)
+    raise typer.Exit(code)
+
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,52 @@
+import copy
+from pathlib import Path
+
+import pytest
+import yaml
+
+from gift_core.config import ConfigError, deep_merge, load_params, validate_params
+
+ROOT = Path(__file__).resolve().parent.parent
+RAW = yaml.safe_load((ROOT / "params.yaml").read_text())
+
+
+def test_default_params_validate():
+    params = load_params(ROOT / "params.yaml")
+    assert params.profile == "embedded"
+    assert params.editor.lora.rank == 32 and params.editor.alpha == 0.5
+
+
+@pytest.mark.parametrize("profile", sorted(p.stem for p in (ROOT / "profiles").glob("*.yaml")))
+def test_every_profile_validates(profile):
+    assert load_params(ROOT / "params.yaml", profile).profile == profile
+
+
+def test_paper_profile_is_paper_scale():
+    params = load_params(ROOT / "params.yaml", "paper")
+    assert params.finetune.batch_size == 256 and params.finetune.lr == 1e-5 and params.finetune.epochs == 1
+    assert params.editor.steps == 20 and params.editor.base == "black-forest-labs/FLUX.1-Fill-dev"
+
+
+def test_misspelled_key_is_named():
+    raw = copy.deepcopy(RAW)
+    raw["editor"]["lora"]["rnak"] = 16
+    with pytest.raises(ConfigError, match=r"editor\.lora\.rnak: unknown key"):
+        validate_params(raw)
+
+
+def test_impossible_value_is_named():
+    raw = deep_merge(RAW, {"editor": {"alpha": 1.5}, "dataset": {"train_fraction": 1.0}})
+    with pytest.raises(ConfigError) as error:
+        validate_params(raw)
+    assert "editor.alpha" in str(error.value) and "dataset.train_fraction" in str(error.value)
+
+
+def test_unknown_variant_reference_is_named():
+    raw = deep_merge(RAW, {"finetune": {"variants": ["gift", "gfit"]}})
+    with pytest.raises(ConfigError, match=r"finetune\.variants: unknown variant\(s\) \['gfit'\]"):
+        validate_params(raw)
+
+
+def test_unknown_profile_lists_known(tmp_path):
+    with pytest.raises(ConfigError, match="known profiles"):
+        load_params(ROOT / "params.yaml", "nope")
