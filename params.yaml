@@ -69,9 +69,10 @@ editor:
     image_dropout: 0.1
 
 goals:
-  sources: [gt, ours, turbo, susie, degraded]
-  seeds: [42, 22, 62]
-  degraded: blur_noise
+  seed: 42
+  sources: [gt, ours, turbo, susie, degraded]   # each generated at goals.seed
+  extra_seeds: [22, 62]                          # `ours` again, for the editing-seed robustness table
+  degraded: blur_noise                           # blur_noise | other_task
 
 evaluate:
   benchmarks: [tabletop]
@@ -79,16 +80,15 @@ evaluate:
   trials_per_task: 12
   seed_offset: 100000
   workers: 2
-  source: ours
-  seed: 42
+  policies: [base, gift, baseline]   # main results per backbone; base = the pretrained policy
+  goal_source: ours                  # goals for the main results (at goals.seed)
 
+# Ablations run on one backbone and setting, as in the paper; base / gift / ours come from the main results.
 ablations:
   backbone: mini-cogact
   setting: visual_matching
-  injection: [baseline, no_contrast, film, cross_attn, gift]
-  modality: [baseline, gift, no_language]
-  goal_quality: [degraded, susie, turbo, ours, gt]
-  seeds: [42, 22, 62]
+  variants: [no_contrast, film, cross_attn, no_language]   # extra fine-tunes (injection and modality tables)
+  goal_sources: [degraded, susie, turbo, gt]               # the gift policy with other goals (goal-quality table)
 
 tracking:
   uri: sqlite:///mlflow/mlflow.db

@@ -102,12 +102,13 @@ class EditorParams(Section):
         return value
 
 
-GOAL_SOURCES = ("gt", "ours", "turbo", "susie", "degraded")
+GoalSource = Literal["gt", "ours", "turbo", "susie", "degraded"]
 
 
 class GoalParams(Section):
-    sources: list[Literal["gt", "ours", "turbo", "susie", "degraded"]] = Field(min_length=1)
-    seeds: list[int] = Field(min_length=1)
+    seed: int = Field(ge=0)
+    sources: list[GoalSource] = Field(min_length=1)
+    extra_seeds: list[int] = []
     degraded: Literal["blur_noise", "other_task"] = "blur_noise"
 
 
@@ -117,17 +118,15 @@ class EvaluateParams(Section):
     trials_per_task: int = Field(ge=1)
     seed_offset: int = Field(ge=0)
     workers: int = Field(ge=1)
-    source: Literal["gt", "ours", "turbo", "susie", "degraded"] = "ours"
-    seed: int = 42
+    policies: list[str] = Field(min_length=1)
+    goal_source: GoalSource = "ours"
 
 
 class AblationParams(Section):
     backbone: str
     setting: Literal["visual_matching", "variant_aggregation"] = "visual_matching"
-    injection: list[str]
-    modality: list[str]
-    goal_quality: list[Literal["gt", "ours", "turbo", "susie", "degraded"]]
-    seeds: list[int]
+    variants: list[str]
+    goal_sources: list[GoalSource]
 
 
 class TrackingParams(Section):
@@ -158,14 +157,18 @@ class Params(Section):
 
     @model_validator(mode="after")
     def _cross_references(self) -> "Params":
-        for key, names in (
-            ("finetune.variants", self.finetune.variants),
-            ("ablations.injection", self.ablations.injection),
-            ("ablations.modality", self.ablations.modality),
+        policies = {"base", *self.variants}
+        for key, names, known in (
+            ("finetune.variants", self.finetune.variants, self.variants),
+            ("ablations.variants", self.ablations.variants, self.variants),
+            ("evaluate.policies", self.evaluate.policies, policies),
         ):
-            unknown = [n for n in names if n not in self.variants]
+            unknown = [n for n in names if n not in known]
             if unknown:
-                raise ValueError(f"{key}: unknown variant(s) {unknown}; defined: {sorted(self.variants)}")
+                raise ValueError(f"{key}: unknown variant(s) {unknown}; defined: {sorted(known)}")
+        missing = [s for s in [self.evaluate.goal_source, *self.ablations.goal_sources] if s not in self.goals.sources]
+        if missing:
+            raise ValueError(f"goals.sources: {missing} are evaluated but not generated")
         if self.ablations.backbone not in self.backbones:
             raise ValueError(f"ablations.backbone: {self.ablations.backbone!r} is not in backbones {self.backbones}")
         if self.editor.turbo_steps > self.editor.steps:

@@ -24,12 +24,9 @@ def features_dir(benchmark: str) -> Path:
     return DATA / "features" / benchmark
 
 
-def base_policy_dir(backbone: str) -> Path:
-    return MODELS / "base" / backbone
-
-
-def finetuned_policy_dir(backbone: str, variant: str) -> Path:
-    return MODELS / "finetuned" / f"{backbone}-{variant}"
+def policy_dir(backbone: str, variant: str) -> Path:
+    """variant "base" is the pretrained policy; the others are fine-tunes of it."""
+    return MODELS / "policies" / f"{backbone}-{variant}"
 
 
 def editor_base_dir() -> Path:

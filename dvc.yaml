@@ -1,0 +1,329 @@
+# The experiment matrix. Every command is `python -m tasks.cli run-stage NAME ...`; the stage bodies
+# live in tasks/<module>.py (see tasks/cli.py STAGES) over the library in gift_core/.
+vars:
+  - params.yaml
+
+stages:
+  make_dataset:
+    cmd: python -m tasks.cli run-stage make_dataset
+    deps:
+      - gift_core/sim
+      - gift_core/data
+      - tasks/make_dataset.py
+    params:
+      - dataset
+    outs:
+      - data/datasets/${dataset.benchmark}
+    metrics:
+      - metrics/make_dataset/${dataset.benchmark}.json: {cache: false}
+
+  split:
+    cmd: python -m tasks.cli run-stage split
+    deps:
+      - data/datasets/${dataset.benchmark}
+      - gift_core/data/split.py
+      - tasks/split.py
+    params:
+      - dataset.seed
+      - dataset.train_fraction
+    outs:
+      - data/split/${dataset.benchmark}
+    metrics:
+      - metrics/split/${dataset.benchmark}.json: {cache: false}
+
+  features:
+    cmd: python -m tasks.cli run-stage features
+    deps:
+      - data/datasets/${dataset.benchmark}
+      - gift_core/encoders.py
+      - gift_core/features.py
+      - tasks/features.py
+    params:
+      - encoders
+    outs:
+      - data/features/${dataset.benchmark}
+
+  editor_pretrain:
+    cmd: python -m tasks.cli run-stage editor_pretrain
+    deps:
+      - data/split/${dataset.benchmark}
+      - gift_core/editor
+      - tasks/editor.py
+    params:
+      - editor.base
+      - editor.resolution
+      - editor.pretrain
+      - seed
+    outs:
+      - models/editor/base
+    metrics:
+      - metrics/editor_pretrain/base.json: {cache: false}
+
+  editor_lora:
+    cmd: python -m tasks.cli run-stage editor_lora
+    deps:
+      - data/split/${dataset.benchmark}
+      - models/editor/base
+      - gift_core/editor
+      - tasks/editor.py
+    params:
+      - editor
+    outs:
+      - models/editor/lora
+    metrics:
+      - metrics/editor_lora/lora.json: {cache: false}
+
+  editor_susie:
+    cmd: python -m tasks.cli run-stage editor_susie
+    deps:
+      - data/split/${dataset.benchmark}
+      - models/editor/base
+      - gift_core/editor
+      - tasks/editor.py
+    params:
+      - editor.resolution
+      - editor.lora
+      - seed
+    outs:
+      - models/editor/susie
+    metrics:
+      - metrics/editor_susie/susie.json: {cache: false}
+
+  goals:
+    foreach: ${goals.sources}
+    do:
+      cmd: python -m tasks.cli run-stage goals --source ${item} --seed ${goals.seed}
+      deps:
+        - models/editor/lora
+        - models/editor/susie
+        - gift_core/editor
+        - gift_core/goals.py
+        - gift_core/sim
+        - tasks/goals.py
+      params:
+        - editor
+        - goals
+        - evaluate.benchmarks
+        - evaluate.settings
+        - evaluate.trials_per_task
+        - evaluate.seed_offset
+        - dataset.task_families
+        - dataset.image_size
+      outs:
+        - goals/index/${item}-${goals.seed}.json
+        - goals/cache/${item}-${goals.seed}
+      metrics:
+        - metrics/goals/${item}-${goals.seed}.json: {cache: false}
+
+  goals_seed:
+    foreach: ${goals.extra_seeds}
+    do:
+      cmd: python -m tasks.cli run-stage goals --source ${evaluate.goal_source} --seed ${item}
+      deps:
+        - models/editor/lora
+        - gift_core/editor
+        - gift_core/goals.py
+        - gift_core/sim
+        - tasks/goals.py
+      params:
+        - editor
+        - goals
+        - evaluate.benchmarks
+        - evaluate.settings
+        - evaluate.trials_per_task
+        - evaluate.seed_offset
+        - dataset.task_families
+        - dataset.image_size
+      outs:
+        - goals/index/${evaluate.goal_source}-${item}.json
+        - goals/cache/${evaluate.goal_source}-${item}
+      metrics:
+        - metrics/goals/${evaluate.goal_source}-${item}.json: {cache: false}
+
+  edit_quality:
+    cmd: python -m tasks.cli run-stage edit_quality
+    deps:
+      - data/split/${dataset.benchmark}
+      - models/editor/lora
+      - models/editor/susie
+      - gift_core/quality.py
+      - tasks/goals.py
+    params:
+      - editor
+      - goals
+    outs:
+      - reports/goal_grids
+    metrics:
+      - metrics/edit_quality/quality.json: {cache: false}
+
+  pretrain:
+    foreach: ${backbones}
+    do:
+      cmd: python -m tasks.cli run-stage pretrain --backbone ${item}
+      deps:
+        - data/features/${dataset.benchmark}
+        - data/split/${dataset.benchmark}
+        - gift_core/policies
+        - gift_core/train.py
+        - tasks/policy.py
+      params:
+        - pretrain
+        - seed
+      outs:
+        - models/policies/${item}-base
+      metrics:
+        - metrics/pretrain/${item}.json: {cache: false}
+      plots:
+        - metrics/pretrain/${item}-loss.csv: {cache: false, x: step, y: loss}
+
+  finetune:
+    matrix:
+      backbone: ${backbones}
+      variant: ${finetune.variants}
+    cmd: python -m tasks.cli run-stage finetune --backbone ${item.backbone} --variant ${item.variant}
+    deps:
+      - models/policies/${item.backbone}-base
+      - data/features/${dataset.benchmark}
+      - data/split/${dataset.benchmark}
+      - gift_core/injection.py
+      - gift_core/policies
+      - gift_core/train.py
+      - tasks/policy.py
+    params:
+      - finetune
+      - variants
+      - seed
+    outs:
+      - models/policies/${item.backbone}-${item.variant}
+    metrics:
+      - metrics/finetune/${item.backbone}-${item.variant}.json: {cache: false}
+
+  finetune_ablation:
+    foreach: ${ablations.variants}
+    do:
+      cmd: python -m tasks.cli run-stage finetune --backbone ${ablations.backbone} --variant ${item}
+      deps:
+        - models/policies/${ablations.backbone}-base
+        - data/features/${dataset.benchmark}
+        - data/split/${dataset.benchmark}
+        - gift_core/injection.py
+        - gift_core/policies
+        - gift_core/train.py
+        - tasks/policy.py
+      params:
+        - finetune
+        - variants
+        - seed
+      outs:
+        - models/policies/${ablations.backbone}-${item}
+      metrics:
+        - metrics/finetune/${ablations.backbone}-${item}.json: {cache: false}
+
+  # main results: every backbone x policy x benchmark x setting, goals from evaluate.goal_source
+  evaluate:
+    matrix:
+      backbone: ${backbones}
+      policy: ${evaluate.policies}
+      benchmark: ${evaluate.benchmarks}
+      setting: ${evaluate.settings}
+    cmd: >-
+      python -m tasks.cli run-stage evaluate --backbone ${item.backbone} --variant ${item.policy}
+      --benchmark ${item.benchmark} --setting ${item.setting}
+      --source ${evaluate.goal_source} --seed ${goals.seed}
+    deps:
+      - models/policies/${item.backbone}-${item.policy}
+      - goals/index/${evaluate.goal_source}-${goals.seed}.json
+      - gift_core/evaluate.py
+      - gift_core/sim
+      - tasks/evaluate.py
+    params:
+      - evaluate.trials_per_task
+      - evaluate.seed_offset
+      - dataset.task_families
+      - dataset.image_size
+    metrics:
+      - metrics/evaluate/${item.backbone}-${item.policy}-${item.benchmark}-${item.setting}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
+
+  # injection and modality ablations: the extra variants on one backbone and setting
+  evaluate_ablation:
+    foreach: ${ablations.variants}
+    do:
+      cmd: >-
+        python -m tasks.cli run-stage evaluate --backbone ${ablations.backbone} --variant ${item}
+        --benchmark ${dataset.benchmark} --setting ${ablations.setting}
+        --source ${evaluate.goal_source} --seed ${goals.seed}
+      deps:
+        - models/policies/${ablations.backbone}-${item}
+        - goals/index/${evaluate.goal_source}-${goals.seed}.json
+        - gift_core/evaluate.py
+        - gift_core/sim
+        - tasks/evaluate.py
+      params:
+        - evaluate.trials_per_task
+        - evaluate.seed_offset
+        - dataset.task_families
+        - dataset.image_size
+      metrics:
+        - metrics/evaluate/${ablations.backbone}-${item}-${dataset.benchmark}-${ablations.setting}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
+
+  # goal-quality ablation: the GIFT policy fed goals from other sources
+  evaluate_goal_source:
+    foreach: ${ablations.goal_sources}
+    do:
+      cmd: >-
+        python -m tasks.cli run-stage evaluate --backbone ${ablations.backbone} --variant gift
+        --benchmark ${dataset.benchmark} --setting ${ablations.setting} --source ${item} --seed ${goals.seed}
+      deps:
+        - models/policies/${ablations.backbone}-gift
+        - goals/index/${item}-${goals.seed}.json
+        - gift_core/evaluate.py
+        - gift_core/sim
+        - tasks/evaluate.py
+      params:
+        - evaluate.trials_per_task
+        - evaluate.seed_offset
+        - dataset.task_families
+        - dataset.image_size
+      metrics:
+        - metrics/evaluate/${ablations.backbone}-gift-${dataset.benchmark}-${ablations.setting}-${item}-${goals.seed}.json: {cache: false}
+
+  # editing-seed robustness: the GIFT policy with goals generated at other seeds
+  evaluate_seed:
+    foreach: ${goals.extra_seeds}
+    do:
+      cmd: >-
+        python -m tasks.cli run-stage evaluate --backbone ${ablations.backbone} --variant gift
+        --benchmark ${dataset.benchmark} --setting ${ablations.setting}
+        --source ${evaluate.goal_source} --seed ${item}
+      deps:
+        - models/policies/${ablations.backbone}-gift
+        - goals/index/${evaluate.goal_source}-${item}.json
+        - gift_core/evaluate.py
+        - gift_core/sim
+        - tasks/evaluate.py
+      params:
+        - evaluate.trials_per_task
+        - evaluate.seed_offset
+        - dataset.task_families
+        - dataset.image_size
+      metrics:
+        - metrics/evaluate/${ablations.backbone}-gift-${dataset.benchmark}-${ablations.setting}-${evaluate.goal_source}-${item}.json: {cache: false}
+
+  report:
+    cmd: python -m tasks.cli run-stage report
+    deps:
+      - metrics/evaluate
+      - metrics/goals
+      - metrics/finetune
+      - metrics/edit_quality
+      - gift_core/report.py
+      - tasks/report.py
+    params:
+      - backbones
+      - evaluate
+      - ablations
+      - goals
+    outs:
+      - reports/tables: {cache: false}
+    plots:
+      - reports/figures: {cache: false}

@@ -1,0 +1,1 @@
+"""Prefect flows over the DVC stages: gift-pipeline, gift-ablation, gift-seeds. serve.py registers deployments."""
