@@ -25,11 +25,13 @@ pretrain:
   epochs: 30
   batch_size: 64
   lr: 3.0e-4
+  checkpoint_every: 500
 
 finetune:
   epochs: 1
   batch_size: 32
   lr: 1.0e-4
+  checkpoint_every: 100
   schedule: constant
   variants: [gift, baseline]
 

@@ -47,6 +47,7 @@ class TrainParams(Section):
     epochs: int = Field(ge=1)
     batch_size: int = Field(ge=1)
     lr: float = Field(gt=0.0, lt=1.0)
+    checkpoint_every: int = Field(default=200, ge=1)   # optimiser steps between resumable checkpoints
 
 
 class FinetuneParams(TrainParams):

@@ -1,0 +1,198 @@
+"""Training on cached features: `pretrain` (base policy, no goals) and `finetune` (GIFT or baseline).
+
+Both run the same loop (`fit`): AdamW at a constant learning rate, a seeded batch order per epoch, seeded
+head noise, and atomic, resumable checkpoints (`checkpoint-<step>/`, written to a temp folder and renamed).
+A run stopped after k steps (`stop_after=k`, or a crash) and started again resumes to the same weights as
+an uninterrupted run. The finished policy is saved with `save_pretrained` into `out_dir` itself.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import load_model
+from tqdm.auto import tqdm
+
+from gift_core.config import TrainParams, VariantParams
+from gift_core.data.episodes import Episode
+from gift_core.features import FeatureCache, episode_arrays
+from gift_core.policies import MiniVLA, load_policy, make_policy
+from gift_core.policies.base import WEIGHTS_NAME, atomic_write
+
+CHECKPOINT_PREFIX = "checkpoint-"
+TRAINER_STATE = "trainer_state.pt"
+TRAIN_LOG = "train_log.json"
+
+
+class FrameDataset:
+    """Every frame of every episode as one sample: F_t, F_g (the episode's last frame), text, state, chunk."""
+
+    def __init__(self, episodes: list[Episode], features: FeatureCache, chunk_size: int) -> None:
+        features.check_matches(episodes)
+        self.features = features
+        lengths = features.episode_lengths.tolist()
+        self.goal_index = torch.cat([torch.full((n,), features.goal_frame(e)) for e, n in enumerate(lengths)])
+        self.text_index = torch.repeat_interleave(features.instruction_ids, features.episode_lengths)
+        states, _ = episode_arrays(episodes)
+        self.states = torch.from_numpy(states)
+        self.actions = torch.cat([self.action_chunks(e.actions, chunk_size) for e in episodes])
+
+    @staticmethod
+    def action_chunks(actions: np.ndarray, chunk_size: int) -> torch.Tensor:
+        """(T, A) -> (T, chunk, A): the actions from t on, padded with the episode's final (hold) action."""
+        padded = np.concatenate([actions, np.repeat(actions[-1:], chunk_size - 1, axis=0)])
+        return torch.from_numpy(np.stack([padded[t:t + chunk_size] for t in range(len(actions))]))
+
+    def __len__(self) -> int:
+        return len(self.states)
+
+    def batch(self, index: torch.Tensor, use_goals: bool) -> dict[str, torch.Tensor]:
+        batch = {"f_t": self.features.image_features[index].float(),
+                 "text": self.features.text_embeddings[self.text_index[index]],
+                 "state": self.states[index], "actions": self.actions[index]}
+        if use_goals:
+            batch["f_g"] = self.features.image_features[self.goal_index[index]].float()
+        return batch
+
+
+@dataclass
+class TrainResult:
+    directory: Path
+    steps: int                     # optimiser steps done so far, over all epochs and calls
+    total_steps: int
+    steps_per_epoch: int
+    finished: bool = False         # False when stopped early by `stop_after`
+    losses: list[float] = field(default_factory=list)   # this call's losses
+    seconds: float = 0.0           # wall time of this call's steps
+
+    @property
+    def seconds_per_epoch(self) -> float:
+        return self.seconds / len(self.losses) * self.steps_per_epoch if self.losses else float("nan")
+
+
+def checkpoints(out_dir: Path) -> list[Path]:
+    found = [p for p in out_dir.glob(f"{CHECKPOINT_PREFIX}*") if p.is_dir() and p.name[len(CHECKPOINT_PREFIX):].isdigit()]
+    return sorted(found, key=lambda p: int(p.name[len(CHECKPOINT_PREFIX):]))
+
+
+def save_checkpoint(out_dir: Path, policy: MiniVLA, optimizer: torch.optim.Optimizer,
+                    noise: torch.Generator, step: int, losses: list[float]) -> Path:
+    """Write checkpoint-<step>/ atomically (temp folder + rename) and drop the older ones."""
+    final = out_dir / f"{CHECKPOINT_PREFIX}{step}"
+    tmp = out_dir / f".tmp-{CHECKPOINT_PREFIX}{step}-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    policy.save_pretrained(tmp)
+    torch.save({"optimizer": optimizer.state_dict(), "noise": noise.get_state(), "step": step, "losses": losses},
+               tmp / TRAINER_STATE)
+    os.replace(tmp, final)
+    for old in checkpoints(out_dir)[:-1]:
+        shutil.rmtree(old)
+    return final
+
+
+def load_checkpoint(checkpoint: Path, policy: MiniVLA, optimizer: torch.optim.Optimizer,
+                    noise: torch.Generator) -> tuple[int, list[float]]:
+    load_model(policy, str(checkpoint / WEIGHTS_NAME))
+    state = torch.load(checkpoint / TRAINER_STATE, weights_only=True)
+    optimizer.load_state_dict(state["optimizer"])
+    noise.set_state(state["noise"])
+    return state["step"], list(state["losses"])
+
+
+def epoch_order(n: int, seed: int, epoch: int) -> torch.Tensor:
+    return torch.randperm(n, generator=torch.Generator().manual_seed(seed * 1_000_003 + epoch))
+
+
+def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset, *, epochs: int,
+        batch_size: int, lr: float, out_dir: str | Path, use_goals: bool, seed: int = 0,
+        checkpoint_every: int = 200, stop_after: int | None = None, progress: bool = False) -> TrainResult:
+    """Train `trainable` (the rest must already be frozen), resuming from out_dir's latest checkpoint."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    optimizer = torch.optim.AdamW(trainable, lr=lr, weight_decay=0.0)
+    noise = torch.Generator().manual_seed(seed)
+    steps_per_epoch = math.ceil(len(data) / batch_size)
+    total = epochs * steps_per_epoch
+    step, losses = 0, []
+    existing = checkpoints(out_dir)
+    if existing:
+        step, losses = load_checkpoint(existing[-1], policy, optimizer, noise)
+    policy.train()
+    result = TrainResult(out_dir, step, total, steps_per_epoch)
+    bar = tqdm(total=total, initial=step, desc=f"train {out_dir.name}", disable=not progress)
+    start = time.perf_counter()
+    while step < total:
+        if stop_after is not None and step >= stop_after:
+            break
+        epoch, within = divmod(step, steps_per_epoch)
+        index = epoch_order(len(data), seed, epoch)[within * batch_size:(within + 1) * batch_size]
+        loss = policy.compute_loss(data.batch(index, use_goals), noise)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(trainable, 1.0)
+        optimizer.step()
+        step += 1
+        losses.append(loss.item())
+        result.losses.append(losses[-1])
+        result.steps = step
+        bar.update(1)
+        bar.set_postfix(loss=f"{losses[-1]:.4f}")
+        if step < total and (step % checkpoint_every == 0 or step == stop_after):
+            save_checkpoint(out_dir, policy, optimizer, noise, step, losses)
+    bar.close()
+    result.seconds = time.perf_counter() - start
+    if step >= total:
+        policy.eval().save_pretrained(out_dir)
+        log = {"steps": step, "epochs": epochs, "steps_per_epoch": steps_per_epoch, "samples": len(data),
+               "losses": losses, "final_loss": float(np.mean(losses[-steps_per_epoch:]))}
+        atomic_write(out_dir / TRAIN_LOG, lambda tmp: tmp.write_text(json.dumps(log)))
+        for checkpoint in checkpoints(out_dir):
+            shutil.rmtree(checkpoint)
+        result.finished = True
+    return result
+
+
+def pretrain(backbone: str, episodes: list[Episode], features: FeatureCache, params: TrainParams,
+             out_dir: str | Path, seed: int = 0, policy_fields: dict | None = None,
+             stop_after: int | None = None, progress: bool = True) -> TrainResult:
+    """Train a base policy of `backbone` from scratch (encoders frozen, no goals): the stand-in checkpoint."""
+    torch.manual_seed(seed)
+    states, actions = episode_arrays(episodes)
+    policy = make_policy(backbone, state_dim=states.shape[1], **(policy_fields or {}))
+    policy.set_normalization(states, actions)
+    data = FrameDataset(episodes, features, policy.config.chunk_size)
+    return fit(policy, list(policy.parameters()), data, epochs=params.epochs, batch_size=params.batch_size,
+               lr=params.lr, out_dir=out_dir, use_goals=False, seed=seed, checkpoint_every=params.checkpoint_every,
+               stop_after=stop_after, progress=progress)
+
+
+def make_variant(base: MiniVLA, variant: VariantParams) -> MiniVLA:
+    """The policy a variant fine-tunes: GIFT (with injector) when variant.goal, else the base continued."""
+    if variant.goal:
+        return base.with_goal_injection(variant.semantic_contrast, variant.injection, variant.use_language)
+    if not variant.use_language:
+        raise ValueError("a variant without goal and without language has no task input")
+    return base
+
+
+def finetune(base_dir: str | Path, variant: VariantParams, episodes: list[Episode], features: FeatureCache,
+             params: TrainParams, out_dir: str | Path, seed: int = 0, stop_after: int | None = None,
+             progress: bool = True) -> TrainResult:
+    """One GIFT (or baseline-continuation) run: train Proj_g, the injection layer and the action head only.
+
+    Goals are the ground truth: each frame's F_g is the features of its episode's last frame.
+    """
+    policy = make_variant(load_policy(base_dir), variant)
+    trainable = policy.freeze_for_finetune()
+    data = FrameDataset(episodes, features, policy.config.chunk_size)
+    return fit(policy, trainable, data, epochs=params.epochs, batch_size=params.batch_size, lr=params.lr,
+               out_dir=out_dir, use_goals=variant.goal, seed=seed, checkpoint_every=params.checkpoint_every,
+               stop_after=stop_after, progress=progress)
