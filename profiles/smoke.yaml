@@ -3,8 +3,7 @@ profile: smoke
 dataset:
   task_families: [pick, drawer]
   episodes_per_task: 6
-  image_size: 128
-pretrain: {epochs: 2, batch_size: 32}
+pretrain: {epochs: 3, batch_size: 32}
 finetune: {batch_size: 16}
 backbones: [mini-cogact]
 editor:
@@ -13,10 +12,14 @@ editor:
   turbo_steps: 2
   pretrain: {vae_steps: 20, transformer_steps: 20, batch_size: 4}
   lora: {epochs: 1, batch_size: 2, grad_accum: 1}
+goals:
+  sources: [gt, ours]
+  extra_seeds: [22]
 evaluate:
-  benchmarks: [tabletop]
   settings: [visual_matching]
   trials_per_task: 2
   workers: 1
 ablations:
   backbone: mini-cogact
+  variants: [film]
+  goal_sources: [gt]

@@ -29,7 +29,7 @@ STAGES = {
     "finetune": "tasks.policy:finetune",
     "evaluate": "tasks.evaluate:evaluate",
     "overhead": "tasks.evaluate:overhead",
-    "report": "tasks.report:report",
+    "report": "tasks.report:report_stage",
 }
 
 
@@ -89,6 +89,21 @@ def info(params_file: Optional[str] = typer.Option(None, "--params"), profile: O
     typer.echo(f"benchmarks: {', '.join(params.evaluate.benchmarks)}  settings: {', '.join(params.evaluate.settings)}")
     typer.echo(f"tracking: {params.tracking.uri}")
     typer.echo(f"stages: {', '.join(STAGES)}")
+
+
+@app.command("use-profile")
+def use_profile(name: str, out: str = typer.Option("params.yaml", help="where to write the merged params")):
+    """Write params.yaml merged with profiles/NAME.yaml, so `dvc repro` runs that profile."""
+    import yaml
+
+    from gift_core.config import deep_merge, profile_path, read_yaml, validate_params
+    from pathlib import Path
+
+    merged = deep_merge(read_yaml(Path("params.yaml")), read_yaml(profile_path(name, Path.cwd())))
+    validate_params(merged, f"params.yaml + profiles/{name}.yaml")
+    Path(out).write_text(f"# params.yaml merged with profiles/{name}.yaml by `gift use-profile`\n"
+                         + yaml.safe_dump(merged, sort_keys=False))
+    typer.echo(f"wrote {out} (profile {name})")
 
 
 @app.command()

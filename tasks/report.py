@@ -1,0 +1,72 @@
+"""Stage report: paper-layout Markdown tables and bar charts from the stages' metrics files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import mlflow
+from prefect import task
+
+from gift_core import paths, report
+from gift_core.config import Params
+from tasks.tracking import stage_run
+
+TABLES = paths.REPORTS / "tables"
+FIGURES = paths.REPORTS / "figures"
+
+
+def _read_dir(directory: Path) -> dict[str, dict]:
+    return {p.stem: json.loads(p.read_text()) for p in sorted(Path(directory).glob("*.json"))}
+
+
+def build_tables(params: Params) -> list[report.Table]:
+    runs = report.load_evaluations(paths.METRICS / "evaluate")
+    tasks, seed, source = params.dataset.task_families, params.goals.seed, params.evaluate.goal_source
+    ab = params.ablations
+    bench = params.dataset.benchmark
+    tables = [report.main_results(runs, params.backbones, params.evaluate.policies, b, params.evaluate.settings,
+                                  _tasks_of(runs, b, tasks), source, seed) for b in params.evaluate.benchmarks]
+    tables += [
+        report.injection_ablation(runs, ab.backbone, bench, ab.setting, tasks, source, seed),
+        report.modality_ablation(runs, ab.backbone, bench, ab.setting, tasks, source, seed),
+        report.goal_quality(runs, ab.backbone, bench, ab.setting, tasks, seed),
+        report.seed_robustness(runs, ab.backbone, bench, ab.setting, tasks, source,
+                               [seed, *params.goals.extra_seeds]),
+        report.overhead(runs, _read_dir(paths.METRICS / "finetune"), _read_dir(paths.METRICS / "goals"),
+                        params.backbones, bench, params.evaluate.settings[0], source, seed),
+    ]
+    quality = paths.METRICS / "edit_quality" / "quality.json"
+    if quality.exists():
+        tables.append(report.edit_quality_table(json.loads(quality.read_text())))
+    return tables
+
+
+def _tasks_of(runs: dict, benchmark: str, default: list[str]) -> list[str]:
+    """A benchmark's task columns: the dataset's families for the embedded one, else what was evaluated."""
+    found = [t for key, m in runs.items() if key[2] == benchmark for t in m["success"]]
+    return default if not found or set(found) <= set(default) else list(dict.fromkeys(found))
+
+
+@task(name="report")
+def report_stage(params: Params) -> dict:
+    with stage_run(params, "report", "report"):
+        TABLES.mkdir(parents=True, exist_ok=True)
+        tables = build_tables(params)
+        trials = params.evaluate.trials_per_task
+        intro = (f"# gift results ({params.profile} profile)\n\nEvery number comes from a metrics file written by "
+                 f"a pipeline stage. Success rates use {trials} trials per task and setting.\n\n")
+        for table in tables:
+            (TABLES / f"{table.name}.md").write_text(table.markdown())
+            figure = report.bar_chart(table, FIGURES / f"{table.name}.png",
+                                      "seconds" if table.name == "overhead" else "score" if table.name == "edit_quality"
+                                      else "success rate")
+            if figure:
+                mlflow.log_artifact(str(figure), "figures")
+        summary = TABLES / "README.md"
+        summary.write_text(intro + "\n".join(t.markdown() for t in tables))
+        mlflow.log_artifacts(str(TABLES), "tables")
+        return {"tables": [t.name for t in tables]}
+
+
+
