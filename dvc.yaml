@@ -35,6 +35,7 @@ stages:
     cmd: python -m tasks.cli run-stage features
     deps:
       - data/datasets/${dataset.benchmark}
+      - data/split/${dataset.benchmark}
       - gift_core/encoders.py
       - gift_core/features.py
       - tasks/features.py

@@ -1,0 +1,71 @@
+"""Stages pretrain@backbone and finetune@backbone-variant over gift_core.train."""
+
+from __future__ import annotations
+
+import csv
+
+import mlflow
+from prefect import task
+
+from gift_core import paths, train
+from gift_core.config import Params
+from gift_core.features import load_features
+from gift_core.policies import load_policy
+from tasks.features import train_episodes
+from tasks.tracking import stage_run, write_metrics
+
+
+def _write_loss_curve(path, losses: list[float], every: int = 1) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["step", "loss"])
+        writer.writerows((step, f"{loss:.6f}") for step, loss in enumerate(losses) if step % every == 0)
+
+
+def _log_losses(losses: list[float]) -> None:
+    stride = max(1, len(losses) // 200)
+    for step in range(0, len(losses), stride):
+        mlflow.log_metric("loss", losses[step], step=step)
+
+
+@task(name="pretrain")
+def pretrain(params: Params, backbone: str) -> dict:
+    benchmark = params.dataset.benchmark
+    with stage_run(params, "pretrain", f"pretrain-{backbone}", tags={"backbone": backbone},
+                   log_params={"pretrain": params.pretrain.model_dump()}):
+        episodes = train_episodes(params)
+        result = train.pretrain(backbone, episodes, load_features(paths.features_dir(benchmark)), params.pretrain,
+                                paths.policy_dir(backbone, "base"), seed=params.seed)
+        _log_losses(result.losses)
+        _write_loss_curve(paths.METRICS / "pretrain" / f"{backbone}-loss.csv", result.losses)
+        policy = load_policy(paths.policy_dir(backbone, "base"))
+        metrics = {"steps": result.steps, "final_loss": result.losses[-1] if result.losses else None,
+                   "seconds": result.seconds, "params": sum(p.numel() for p in policy.parameters())}
+        write_metrics(paths.metrics_path("pretrain", backbone), metrics)
+        return metrics
+
+
+@task(name="finetune")
+def finetune(params: Params, backbone: str, variant: str) -> dict:
+    if variant not in params.variants:
+        raise ValueError(f"unknown variant {variant!r}; defined: {sorted(params.variants)}")
+    benchmark = params.dataset.benchmark
+    spec = params.variants[variant]
+    with stage_run(params, "finetune", f"finetune-{backbone}-{variant}",
+                   tags={"backbone": backbone, "variant": variant},
+                   log_params={"finetune": params.finetune.model_dump(), "variant": spec.model_dump()}):
+        episodes = train_episodes(params)
+        base_dir = paths.policy_dir(backbone, "base")
+        result = train.finetune(base_dir, spec, episodes, load_features(paths.features_dir(benchmark)),
+                                params.finetune, paths.policy_dir(backbone, variant), seed=params.seed)
+        _log_losses(result.losses)
+        base, tuned = load_policy(base_dir), load_policy(paths.policy_dir(backbone, variant))
+        params_base = sum(p.numel() for p in base.parameters())
+        params_total = sum(p.numel() for p in tuned.parameters())
+        trainable = sum(p.numel() for group in tuned.gift_parameter_groups().values() for p in group)
+        metrics = {"steps": result.steps, "final_loss": result.losses[-1] if result.losses else None,
+                   "seconds": result.seconds, "params_base": params_base, "params_extra": params_total - params_base,
+                   "params_trainable": trainable}
+        write_metrics(paths.metrics_path("finetune", f"{backbone}-{variant}"), metrics)
+        return metrics
