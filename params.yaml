@@ -55,8 +55,8 @@ editor:
   gradient_checkpointing: false
   cpu_offload: false
   pretrain:
-    vae_steps: 1500
-    transformer_steps: 1500
+    vae_steps: 300
+    transformer_steps: 800
     batch_size: 16
     lr: 1.0e-3
   lora:
@@ -69,6 +69,14 @@ editor:
     lr: 1.0e-4
     text_dropout: 0.1
     image_dropout: 0.1
+  susie:                     # IP2P-style editor trained on the same triples (the "susie" goal source)
+    train_steps: 800
+    batch_size: 16
+    lr: 1.0e-3
+    text_dropout: 0.05       # InstructPix2Pix's conditioning dropout
+    image_dropout: 0.05
+    guidance_scale: 7.5
+    image_guidance_scale: 1.5
 
 goals:
   seed: 42

@@ -81,6 +81,18 @@ class LoraParams(Section):
     image_dropout: float = Field(ge=0.0, le=1.0)
 
 
+class SusieParams(Section):
+    """The IP2P-style `susie` goal source (gift_core/editor/susie.py)."""
+
+    train_steps: int = Field(ge=1)
+    batch_size: int = Field(ge=1)
+    lr: float = Field(gt=0.0, lt=1.0)
+    text_dropout: float = Field(ge=0.0, le=1.0)
+    image_dropout: float = Field(ge=0.0, le=1.0)
+    guidance_scale: float = Field(ge=0.0)
+    image_guidance_scale: float = Field(ge=0.0)
+
+
 class EditorParams(Section):
     base: str = "embedded"
     resolution: int = Field(ge=16, le=1024)
@@ -94,6 +106,7 @@ class EditorParams(Section):
     cpu_offload: bool = False
     pretrain: EditorPretrainParams
     lora: LoraParams
+    susie: SusieParams
 
     @field_validator("resolution")
     @classmethod

@@ -20,7 +20,7 @@ from gift_core.editor.prompt import MAX_SEQUENCE_LENGTH
 from gift_core.editor.tokenizers import VOCAB_SIZE, build_clip_tokenizer
 
 LATENT_CHANNELS = 8
-VAE_BLOCKS = (32, 64, 64)  # three blocks, two downsamplings: vae_scale_factor 4
+VAE_BLOCKS = (16, 32, 64)  # three blocks, two downsamplings: vae_scale_factor 4
 TEXT_DIM = 64
 BOS_ID, EOS_ID = VOCAB_SIZE - 2, VOCAB_SIZE - 1
 
