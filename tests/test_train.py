@@ -1,0 +1,98 @@
+"""Feature cache and training: cached F_t / F_g, pretraining learns, fine-tuning touches only the GIFT
+groups, and an interrupted run resumes to exactly the weights of an uninterrupted one."""
+
+import json
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from gift_core.config import TrainParams, VariantParams
+from gift_core.encoders import encode_images
+from gift_core.features import encode_episodes, load_features, save_features
+from gift_core.policies import load_policy
+from gift_core.train import FrameDataset, checkpoints, finetune, pretrain
+from policy_data import SMALL, constructed_episodes
+
+GIFT = VariantParams(goal=True)
+BASELINE = VariantParams(goal=False)
+
+
+@pytest.fixture(scope="module")
+def data():
+    episodes = constructed_episodes(n=4, length=12)
+    return episodes, encode_episodes(episodes)
+
+
+@pytest.fixture(scope="module")
+def base_dir(data, tmp_path_factory):
+    directory = tmp_path_factory.mktemp("base")
+    result = pretrain("mini-cogact", *data, TrainParams(epochs=3, batch_size=8, lr=1e-3), directory,
+                      policy_fields={k: v for k, v in SMALL.items() if k != "state_dim"}, progress=False)
+    assert result.finished
+    return directory
+
+
+def test_feature_cache_round_trip_and_goal_frames(data, tmp_path):
+    episodes, cache = data
+    save_features(cache, tmp_path)
+    loaded = load_features(tmp_path)
+    assert torch.equal(loaded.image_features, cache.image_features)
+    assert loaded.image_features.dtype == torch.float16
+    assert loaded.instructions == sorted({e.instruction for e in episodes})
+    # F_g of every frame of episode 2 is the cached features of that episode's last frame
+    dataset = FrameDataset(episodes, loaded, chunk_size=4)
+    frames = range(int(cache.episode_starts[2]), int(cache.episode_starts[2] + cache.episode_lengths[2]))
+    assert {int(dataset.goal_index[i]) for i in frames} == {cache.goal_frame(2)}
+    fresh = encode_images(episodes[2].goal_image[None])[0]
+    assert torch.allclose(loaded.image_features[cache.goal_frame(2)].float(), fresh, atol=1e-2, rtol=1e-2)
+
+
+def test_feature_cache_rejects_other_episodes(data):
+    episodes, cache = data
+    with pytest.raises(ValueError, match="does not match"):
+        cache.check_matches(episodes[:3])
+
+
+def test_action_chunks_pad_with_the_final_action(data):
+    actions = data[0][0].actions
+    chunks = FrameDataset.action_chunks(actions, 4)
+    assert torch.equal(chunks[0], torch.from_numpy(actions[:4]))
+    assert torch.equal(chunks[-1], torch.from_numpy(actions[-1:]).expand(4, -1))
+
+
+def test_pretraining_lowers_the_loss(base_dir):
+    losses = json.loads((base_dir / "train_log.json").read_text())["losses"]
+    assert sum(losses[-3:]) / 3 < sum(losses[:3]) / 3
+    assert not checkpoints(base_dir)   # checkpoints are removed once the run finishes
+
+
+@pytest.mark.parametrize("variant", [GIFT, BASELINE])
+def test_finetune_changes_only_the_gift_groups(variant, data, base_dir, tmp_path):
+    params = TrainParams(epochs=1, batch_size=8, lr=1e-3)
+    result = finetune(base_dir, variant, *data, params, tmp_path, progress=False)
+    assert result.finished and result.steps == 6
+    base, tuned = load_file(base_dir / "model.safetensors"), load_file(tmp_path / "model.safetensors")
+    changed = {name for name in tuned if name not in base or not torch.equal(base[name], tuned[name])}
+    assert any(name.startswith("action_head.") for name in changed)
+    allowed = ("action_head.", "injector.") if variant.goal else ("action_head.",)
+    assert all(name.startswith(allowed) for name in changed)
+    assert load_policy(tmp_path).config.goal == variant.goal
+
+
+def test_interrupted_finetune_resumes_to_the_same_weights(data, base_dir, tmp_path):
+    params = TrainParams(epochs=2, batch_size=8, lr=1e-3, checkpoint_every=100)
+    finetune(base_dir, GIFT, *data, params, tmp_path / "straight", seed=3, progress=False)
+
+    stopped = finetune(base_dir, GIFT, *data, params, tmp_path / "resumed", seed=3, stop_after=4, progress=False)
+    assert not stopped.finished and stopped.steps == 4
+    assert [p.name for p in checkpoints(tmp_path / "resumed")] == ["checkpoint-4"]
+    assert not (tmp_path / "resumed" / "model.safetensors").exists()
+    resumed = finetune(base_dir, GIFT, *data, params, tmp_path / "resumed", seed=3, progress=False)
+    assert resumed.finished and resumed.steps == 12 and len(resumed.losses) == 8
+
+    straight = load_file(tmp_path / "straight" / "model.safetensors")
+    again = load_file(tmp_path / "resumed" / "model.safetensors")
+    assert straight.keys() == again.keys()
+    assert all(torch.equal(straight[name], again[name]) for name in straight)
+    assert torch.count_nonzero(straight["injector.zero_conv.weight"]) > 0
