@@ -1,0 +1,266 @@
+"""TabletopEnv: one task family of the tabletop scene behind gymnasium's API."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+from gift_core.sim.base import ACTION_DIM, SETTINGS
+from gift_core.sim.tabletop import scene
+from gift_core.sim.tabletop.scene import shape_of
+from gift_core.sim.tabletop.tasks import FAMILIES, SUCCESS, TaskInstance, sample_colors, sample_task
+
+POS_SCALE = 0.02             # metres per unit action per control step (0.2 m/s at 10 Hz)
+ROT_SCALE = 0.1              # radians per unit action per control step
+CONTROL_DT = 0.1             # 10 Hz, gift_core.data.format.FPS
+SUBSTEPS = 50                # physics steps of 2 ms per control step
+MAX_EPISODE_STEPS = 120
+STATE_DIM = 7                # grip xyz, hand roll/pitch/yaw, finger opening
+
+WORKSPACE_LOW = np.array([-0.32, -0.32, scene.FINGERTIP_BELOW_GRIP + 0.001])
+WORKSPACE_HIGH = np.array([0.32, 0.32, 0.3])
+RPY_LIMIT = np.array([0.35, 0.35, np.pi / 2])
+LEASH = 0.04                 # the mocap target never runs further than this ahead of the hand
+
+FOOTPRINT = {"cube": 0.029, "can": scene.CAN_RADIUS, "plate": scene.PLATE_RADIUS, "towel": 0.092,
+             "basket": 0.106, "ball": 0.022, "bottle": 0.018}
+CLEARANCE = 0.035            # free space between footprints, room for the open fingers
+OPEN_REGION = ((-0.22, 0.22), (-0.2, 0.16))
+CABINET_REGION = ((-0.22, 0.22), (-0.26, -0.14))
+
+
+def quat_from_rpy(rpy: np.ndarray) -> np.ndarray:
+    """Quaternion of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    quat = np.zeros(4)
+    mujoco.mju_euler2Quat(quat, rpy, "XYZ")
+    return quat
+
+
+def rpy_from_mat(mat: np.ndarray) -> np.ndarray:
+    r = mat.reshape(3, 3)
+    return np.array([np.arctan2(r[2, 1], r[2, 2]), -np.arcsin(np.clip(r[2, 0], -1, 1)), np.arctan2(r[1, 0], r[0, 0])])
+
+
+def sample_positions(radii: list[float], region, rng: np.random.Generator,
+                     fixed: list[tuple[np.ndarray, float]] = ()) -> list[np.ndarray]:
+    """Centres in `region` ((x_lo, x_hi), (y_lo, y_hi)) whose footprints keep CLEARANCE from each
+    other and from the `fixed` (centre, radius) ones."""
+    (x_lo, x_hi), (y_lo, y_hi) = region
+    for _ in range(200):
+        placed = list(fixed)
+        for radius in radii:
+            for _ in range(200):
+                xy = np.array([rng.uniform(x_lo, x_hi), rng.uniform(y_lo, y_hi)])
+                if all(np.linalg.norm(xy - p) > radius + r + CLEARANCE for p, r in placed):
+                    placed.append((xy, radius))
+                    break
+            else:
+                break
+        if len(placed) == len(fixed) + len(radii):
+            return [xy for xy, _ in placed[len(fixed):]]
+    raise RuntimeError(f"cannot place footprints {radii} in region {region}")
+
+
+class TabletopEnv(gym.Env):
+    """A mocap-driven parallel gripper over a table; one task family, one evaluation setting."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": int(1 / CONTROL_DT)}
+
+    def __init__(self, family: str, setting: str = "visual_matching", image_size: int = 128,
+                 wrist_camera: bool = False, max_episode_steps: int = MAX_EPISODE_STEPS):
+        if family not in FAMILIES:
+            raise ValueError(f"unknown tabletop task {family!r}; valid tasks: {list(FAMILIES)}")
+        if setting not in SETTINGS:
+            raise ValueError(f"unknown setting {setting!r}; valid settings: {list(SETTINGS)}")
+        self.family = FAMILIES[family]
+        self.setting = setting
+        self.variant = setting == "variant_aggregation"
+        self.image_size = image_size
+        self.wrist_camera = wrist_camera
+        self.max_episode_steps = max_episode_steps
+        self.render_mode = "rgb_array"
+
+        layout = self.family.layout
+        self.model = mujoco.MjModel.from_xml_string(scene.build_scene_xml(layout, self.variant, image_size))
+        self.data = mujoco.MjData(self.model)
+        self.renderer = mujoco.Renderer(self.model, image_size, image_size)
+        self._finger_geoms = {self.model.geom("finger_l").id, self.model.geom("finger_r").id}
+        self._grip_site = self.model.site("grip").id
+        self._hand_body = self.model.body("hand").id
+
+        image = gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+        spaces = {"image": image, "state": gym.spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float32)}
+        if wrist_camera:
+            spaces["wrist_image"] = image
+        self.observation_space = gym.spaces.Dict(spaces)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
+
+        self.task: TaskInstance | None = None
+        self.steps = 0
+        self._target_pos = np.zeros(3)
+        self._target_rpy = np.zeros(3)
+
+    # ---- privileged accessors (used by success checks and the scripted expert) ----
+
+    def object_pos(self, slot: str) -> np.ndarray:
+        return self.data.body(slot).xpos.copy()
+
+    def object_yaw(self, slot: str) -> float:
+        return float(rpy_from_mat(self.data.body(slot).xmat)[2])
+
+    def object_speed(self, slot: str) -> float:
+        adr = self.model.jnt_dofadr[self.model.joint(slot).id]
+        return float(np.linalg.norm(self.data.qvel[adr:adr + 3]))
+
+    def rest_height(self, slot: str) -> float:
+        """Centre height of the object standing on the table."""
+        return scene.OBJECT_HALF_HEIGHT[shape_of(slot)]
+
+    def fixture_pos(self, name: str) -> np.ndarray:
+        return self.data.body(name).xpos.copy()
+
+    def drawer_opening(self, side: str) -> float:
+        return float(self.data.joint(f"drawer_{side}").qpos[0])
+
+    def finger_contacts(self, slot: str) -> int:
+        """How many fingers touch the object."""
+        geom = self.model.geom(slot).id
+        touching = set()
+        for g1, g2 in self.data.contact.geom[: self.data.ncon]:
+            if g1 == geom and g2 in self._finger_geoms:
+                touching.add(g2)
+            elif g2 == geom and g1 in self._finger_geoms:
+                touching.add(g1)
+        return len(touching)
+
+    def grip_pos(self) -> np.ndarray:
+        return self.data.site_xpos[self._grip_site].copy()
+
+    def hand_rpy(self) -> np.ndarray:
+        return rpy_from_mat(self.data.xmat[self._hand_body])
+
+    def finger_opening(self) -> float:
+        return float(self.data.joint("finger_l").qpos[0] + self.data.joint("finger_r").qpos[0])
+
+    # ---- gymnasium API ----
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        # Two streams per episode: the task (layout, colours, instruction) is the same in both
+        # settings for a seed; the look (variant aggregation only) is drawn separately.
+        episode = int(self.np_random.integers(2**32))
+        family_index = list(FAMILIES).index(self.family.name)
+        rng = np.random.default_rng([episode, family_index, 0])
+        look = np.random.default_rng([episode, family_index, 1])
+        mujoco.mj_resetData(self.model, self.data)
+        if self.variant:
+            self._draw_variation(look)
+        colors = sample_colors(self.family.layout, rng)
+        for slot, color in colors.items():
+            self.model.geom_rgba[self.model.geom(slot).id] = (*scene.COLORS[color], 1.0)
+        self.task = sample_task(self.family, colors, rng)
+        self._place_scene(rng, look)
+
+        start = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.12, -0.06), rng.uniform(0.17, 0.2)])
+        self._target_pos, self._target_rpy = start, np.zeros(3)
+        self._set_free_joint("hand", start, quat_from_rpy(self._target_rpy))
+        self.data.mocap_pos[0], self.data.mocap_quat[0] = start, quat_from_rpy(self._target_rpy)
+        self.data.joint("finger_l").qpos[0] = self.data.joint("finger_r").qpos[0] = scene.FINGER_OPEN
+        self.data.ctrl[:] = scene.FINGER_OPEN
+        mujoco.mj_forward(self.model, self.data)
+        mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS // 2)   # let contacts settle
+        self.steps = 0
+        return self._observation(), self._info(False)
+
+    def step(self, action):
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (ACTION_DIM,):
+            raise ValueError(f"action must have shape ({ACTION_DIM},), got {action.shape}")
+        action = np.clip(action, -1.0, 1.0)
+        grip = self.grip_pos()
+        target = self._target_pos + action[:3] * POS_SCALE
+        target = np.clip(np.clip(target, grip - LEASH, grip + LEASH), WORKSPACE_LOW, WORKSPACE_HIGH)
+        self._target_pos = target
+        self._target_rpy = np.clip(self._target_rpy + action[3:6] * ROT_SCALE, -RPY_LIMIT, RPY_LIMIT)
+        self.data.mocap_pos[0] = self._target_pos
+        self.data.mocap_quat[0] = quat_from_rpy(self._target_rpy)
+        self.data.ctrl[:] = scene.FINGER_OPEN * (1.0 - action[6]) / 2.0
+        mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS)
+        self.steps += 1
+        success = SUCCESS[self.family.name](self, self.task)
+        truncated = self.steps >= self.max_episode_steps and not success
+        return self._observation(), float(success), success, truncated, self._info(success)
+
+    def render(self) -> np.ndarray:
+        return self._render("front")
+
+    def close(self):
+        self.renderer.close()
+
+    # ---- internals ----
+
+    def _info(self, success: bool) -> dict:
+        return {"instruction": self.task.instruction, "task": self.family.name, "success": bool(success)}
+
+    def _render(self, camera: str) -> np.ndarray:
+        self.renderer.update_scene(self.data, camera=camera)
+        return self.renderer.render()
+
+    def _observation(self) -> dict:
+        state = np.concatenate([self.grip_pos(), self.hand_rpy(), [self.finger_opening()]]).astype(np.float32)
+        obs = {"image": self._render("front"), "state": state}
+        if self.wrist_camera:
+            obs["wrist_image"] = self._render("wrist")
+        return obs
+
+    def _set_free_joint(self, name: str, pos, quat) -> None:
+        adr = self.model.jnt_qposadr[self.model.joint(name).id]
+        self.data.qpos[adr:adr + 7] = [*pos, *quat]
+
+    def _place_scene(self, rng: np.random.Generator, look: np.random.Generator) -> None:
+        """Random non-overlapping positions: fixtures, then objects, then (variant) distractors."""
+        layout = self.family.layout
+        items = [name for name in ("basket", "towel", "plate") if getattr(layout, name)] + list(layout.objects)
+        region = CABINET_REGION if layout.cabinet else OPEN_REGION
+        radii = [FOOTPRINT[shape_of(name)] for name in items]
+        positions = sample_positions(radii, region, rng)
+        yaws = [rng.uniform(-0.5, 0.5) if shape_of(name) == "cube" else rng.uniform(-np.pi, np.pi) for name in items]
+        distractors = [d for d in scene.DISTRACTORS if self.variant and look.random() < 0.7]
+        extra = sample_positions([FOOTPRINT[d] for d in distractors], region, look, list(zip(positions, radii)))
+        for name, xy, yaw in zip(items + distractors, positions + extra, yaws + [0.0] * len(extra)):
+            if name in ("basket", "towel", "plate"):
+                self.model.body_pos[self.model.body(name).id] = (*xy, 0.0)
+            else:
+                self._set_free_joint(name, (*xy, self.rest_height(name)), quat_from_rpy(np.array([0.0, 0.0, yaw])))
+        parked = [d for d in scene.DISTRACTORS if self.variant and d not in distractors]
+        for i, name in enumerate(parked):
+            self._set_free_joint(name, (0.2 * i - 0.1, 0.0, -0.7), (1, 0, 0, 0))   # under the table
+        if layout.cabinet:
+            for side in scene.DRAWER_X:
+                closing = self.task.direction == "close"
+                self.data.joint(f"drawer_{side}").qpos[0] = rng.uniform(0.1, 0.125) if closing else 0.0
+
+    def _draw_variation(self, rng: np.random.Generator) -> None:
+        """Variant aggregation: lighting, table and wall look, camera pose jitter."""
+        m = self.model
+        table, wall = m.geom("table").id, m.geom("wall").id
+        m.geom_matid[table] = m.material(scene.TABLE_MATERIALS[rng.integers(len(scene.TABLE_MATERIALS))]).id
+        m.geom_matid[wall] = m.material(scene.WALL_MATERIALS[rng.integers(len(scene.WALL_MATERIALS))]).id
+        for geom in (table, wall):
+            grey = rng.uniform(0.35, 0.9)
+            m.mat_rgba[m.geom_matid[geom]] = (*(0.5 * grey + 0.5 * rng.uniform(0.2, 1.0, 3)), 1.0)
+        for name in scene.DISTRACTORS:
+            colors = list(scene.DISTRACTOR_COLORS.values())
+            m.geom_rgba[m.geom(name).id] = (*colors[rng.integers(len(colors))], 1.0)
+        light = m.light("key").id
+        m.light_pos[light] = (rng.uniform(-0.4, 0.4), rng.uniform(-0.5, 0.1), rng.uniform(1.0, 1.5))
+        m.light_dir[light] = -m.light_pos[light] / np.linalg.norm(m.light_pos[light])
+        m.light_diffuse[light] = rng.uniform(0.3, 0.85) * rng.uniform(0.85, 1.0, 3)
+        m.vis.headlight.ambient[:] = rng.uniform(0.2, 0.45)
+        cam = m.camera("front").id
+        pos = scene.CAMERA_POS + rng.uniform(-0.015, 0.015, 3)
+        axes = scene.camera_xyaxes(pos, scene.CAMERA_TARGET + rng.uniform(-0.015, 0.015, 3))
+        right, up = axes[:3], axes[3:]
+        mujoco.mju_mat2Quat(m.cam_quat[cam], np.stack([right, up, np.cross(right, up)], axis=1).flatten())
+        m.cam_pos[cam] = pos
