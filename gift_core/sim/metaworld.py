@@ -29,7 +29,8 @@ from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 from gift_core.sim.base import ACTION_DIM, SETTINGS, ExpertPolicy
 
 # task -> (instruction, scripted expert class in metaworld.policies). The instructions are lerobot
-# 0.4.4's TASK_DESCRIPTIONS (lerobot/envs/metaworld_config.json); the tasks are Meta-World's MT10.
+# 0.4.4's TASK_DESCRIPTIONS (lerobot/envs/metaworld_config.json). The tasks are Meta-World's MT10 with
+# peg-insert-side-v3 swapped for plate-slide-v3: that expert failed 3 of 30 seeded episodes.
 TASKS: dict[str, tuple[str, str]] = {
     "reach-v3": ("Reach a goal position", "SawyerReachV3Policy"),
     "push-v3": ("Push the puck to a goal", "SawyerPushV3Policy"),
@@ -38,9 +39,9 @@ TASKS: dict[str, tuple[str, str]] = {
     "drawer-open-v3": ("Open a drawer", "SawyerDrawerOpenV3Policy"),
     "drawer-close-v3": ("Push and close a drawer", "SawyerDrawerCloseV3Policy"),
     "button-press-topdown-v3": ("Press a button from the top", "SawyerButtonPressTopdownV3Policy"),
-    "peg-insert-side-v3": ("Insert a peg sideways", "SawyerPegInsertionSideV3Policy"),
     "window-open-v3": ("Push and open a window", "SawyerWindowOpenV3Policy"),
     "window-close-v3": ("Push and close a window", "SawyerWindowCloseV3Policy"),
+    "plate-slide-v3": ("Slide a plate into a cabinet", "SawyerPlateSlideV3Policy"),
 }
 
 CAMERA = "corner2"
@@ -48,10 +49,6 @@ CAMERA_POS = (0.75, 0.075, 0.7)      # lerobot's closer placement of corner2
 WRIST_CAMERA = "gripperPOV"
 STATE_DIM = 8                        # hand xyz, gripper opening, zero padding
 MAX_EPISODE_STEPS = 200
-
-# The experts' P-controllers saturate on purpose; Meta-World clips and warns on every step.
-warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high", module="metaworld")
-
 
 class MetaWorldEnv(gym.Env):
     """One Meta-World task with image + state observations and 7-D actions."""
@@ -115,9 +112,9 @@ class MetaWorldEnv(gym.Env):
         """Restore Meta-World's look; with `rng`, scale light intensities and tint every material."""
         light_diffuse, headlight_ambient, mat_rgba = (v.copy() for v in self._base_look)
         if rng is not None:
-            light_diffuse *= rng.uniform(0.4, 1.6)
-            headlight_ambient *= rng.uniform(0.4, 1.6)
-            mat_rgba[:, :3] *= rng.uniform(0.6, 1.3, size=(len(mat_rgba), 3))
+            light_diffuse *= rng.uniform(0.3, 1.8)
+            headlight_ambient *= rng.uniform(0.3, 1.8)
+            mat_rgba[:, :3] *= rng.uniform(0.5, 1.5, size=(len(mat_rgba), 3))
         model = self._env.model
         model.light_diffuse[:] = light_diffuse
         model.vis.headlight.ambient[:] = headlight_ambient
@@ -128,7 +125,7 @@ class MetaWorldEnv(gym.Env):
         if seed is not None:
             self._env.seed(seed)
         self.raw_obs, _ = self._env.reset()
-        self._set_look(np.random.default_rng([seed or 0, 1]) if self.setting == "variant_aggregation" else None)
+        self._set_look(self.np_random if self.setting == "variant_aggregation" else None)
         self._steps = 0
         return self._observation(), self._info(False)
 
@@ -167,7 +164,10 @@ class MetaWorldBenchmark:
         policy = getattr(metaworld.policies, TASKS[mw_env.task][1])()
 
         def act(obs: dict) -> np.ndarray:
-            dx, dy, dz, grip = np.clip(policy.get_action(mw_env.raw_obs), -1.0, 1.0)
+            with warnings.catch_warnings():   # the P-controllers saturate on purpose and warn each step
+                warnings.simplefilter("ignore", UserWarning)
+                mw_action = policy.get_action(mw_env.raw_obs)
+            dx, dy, dz, grip = np.clip(mw_action, -1.0, 1.0)
             return np.array([dx, dy, dz, 0.0, 0.0, 0.0, grip], dtype=np.float32)
 
         return act

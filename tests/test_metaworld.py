@@ -1,0 +1,124 @@
+"""Meta-World adapter: contract, seeded determinism, look settings, experts through run_expert."""
+
+import numpy as np
+import pytest
+
+from gift_core.sim.base import EpisodeSpec
+from gift_core.sim.metaworld import MAX_EPISODE_STEPS, STATE_DIM, TASKS, MetaWorldEnv
+from gift_core.sim.registry import get_benchmark, make_env
+from gift_core.sim.rollout import first_observation, run_expert
+
+
+def reset_frame(task: str, seed: int, setting: str = "visual_matching") -> tuple[dict, np.ndarray]:
+    env = make_env("metaworld", task, setting)
+    try:
+        obs, _ = env.reset(seed=seed)
+        return obs, env.raw_obs.copy()
+    finally:
+        env.close()
+
+
+def test_benchmark_offers_ten_tasks_with_instructions():
+    bench = get_benchmark("metaworld")
+    assert len(bench.task_names()) >= 10
+    assert bench.state_dim == STATE_DIM
+    for task in bench.task_names():
+        instruction, _ = TASKS[task]
+        assert instruction[0].isupper() and len(instruction.split()) >= 2, task
+
+
+def test_bad_task_setting_and_action_raise():
+    with pytest.raises(ValueError, match="unknown Meta-World task 'fly-v3'"):
+        MetaWorldEnv("fly-v3")
+    with pytest.raises(ValueError, match="unknown setting 'sunny'"):
+        MetaWorldEnv("reach-v3", setting="sunny")
+    env = MetaWorldEnv("reach-v3")
+    try:
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match=r"shape \(7,\)"):
+            env.step(np.zeros(4, np.float32))
+    finally:
+        env.close()
+
+
+def test_same_seed_is_byte_identical_across_fresh_envs():
+    # The second env is built after the first was closed: the case that used to render black.
+    obs_a, raw_a = reset_frame("pick-place-v3", seed=3)
+    obs_b, raw_b = reset_frame("pick-place-v3", seed=3)
+    assert obs_a["image"].shape == (128, 128, 3) and obs_a["image"].dtype == np.uint8
+    assert obs_a["state"].shape == (STATE_DIM,) and obs_a["state"].dtype == np.float32
+    assert obs_b["image"].mean() > 40, "black frame"
+    assert obs_a["image"].tobytes() == obs_b["image"].tobytes()
+    assert obs_a["state"].tobytes() == obs_b["state"].tobytes()
+    # The seed draws the task variation: another seed moves the puck and the goal.
+    obs_c, raw_c = reset_frame("pick-place-v3", seed=4)
+    assert not np.allclose(raw_a[4:7], raw_c[4:7]) and not np.allclose(raw_a[-3:], raw_c[-3:])
+    assert obs_a["image"].tobytes() != obs_c["image"].tobytes()
+
+
+def test_reset_after_steps_replays_the_episode():
+    env = MetaWorldEnv("push-v3")
+    try:
+        first, info = env.reset(seed=7)
+        assert info == {"instruction": TASKS["push-v3"][0], "task": "push-v3", "success": False}
+        rng = np.random.default_rng(0)
+        actions = rng.uniform(-1, 1, size=(5, 7)).astype(np.float32)
+        run_a = [env.step(a)[0]["image"] for a in actions]
+        again, _ = env.reset(seed=7)
+        run_b = [env.step(a)[0]["image"] for a in actions]
+        assert again["image"].tobytes() == first["image"].tobytes()
+        assert all(a.tobytes() == b.tobytes() for a, b in zip(run_a, run_b))
+        assert run_a[-1].tobytes() != first["image"].tobytes()   # the arm moved
+    finally:
+        env.close()
+
+
+def test_rotation_dims_are_ignored_and_gripper_is_mapped():
+    env = MetaWorldEnv("reach-v3")
+    try:
+        env.reset(seed=1)
+        plain = env.step(np.array([0.5, 0, 0, 0, 0, 0, 1], np.float32))[0]["state"]
+        env.reset(seed=1)
+        rotated = env.step(np.array([0.5, 0, 0, 1, -1, 1, 1], np.float32))[0]["state"]
+        assert plain.tobytes() == rotated.tobytes()
+        env.reset(seed=1)
+        opened = env.step(np.array([0.5, 0, 0, 0, 0, 0, -1], np.float32))[0]["state"]
+        assert opened[3] > plain[3]          # obs[3] is the gripper opening: -1 opens, +1 closes
+    finally:
+        env.close()
+
+
+def test_variant_aggregation_changes_look_not_physics():
+    base, raw_base = reset_frame("drawer-open-v3", seed=2)
+    variant, raw_variant = reset_frame("drawer-open-v3", seed=2, setting="variant_aggregation")
+    variant_again, _ = reset_frame("drawer-open-v3", seed=2, setting="variant_aggregation")
+    other_variant, _ = reset_frame("drawer-open-v3", seed=3, setting="variant_aggregation")
+    assert np.array_equal(raw_base, raw_variant)
+    assert np.abs(base["image"].astype(int) - variant["image"].astype(int)).mean() > 2
+    assert variant["image"].tobytes() == variant_again["image"].tobytes()
+    assert variant["image"].tobytes() != other_variant["image"].tobytes()
+
+
+def test_run_expert_round_trip_to_episode():
+    spec = EpisodeSpec("metaworld", "reach-v3", "visual_matching", seed=11)
+    episode = run_expert(spec)
+    start, info = first_observation(spec)
+    assert episode.success and len(episode) < MAX_EPISODE_STEPS
+    assert episode.instruction == info["instruction"] == TASKS["reach-v3"][0]
+    assert episode.images.shape == (len(episode), 128, 128, 3)
+    assert episode.states.shape == (len(episode), STATE_DIM)
+    assert episode.first_image.tobytes() == start["image"].tobytes()
+    assert np.all(episode.actions[:, 3:6] == 0) and np.all(np.abs(episode.actions) <= 1)
+    assert np.all(episode.actions[-1, :6] == 0)                 # the hold action closes the episode
+    assert episode.goal_image.tobytes() != episode.first_image.tobytes()
+
+
+@pytest.mark.slow
+def test_experts_succeed_on_fixed_seeds():
+    """The full measurement: every task, 4 fixed seeds each (the report used 20)."""
+    seeds = [1000, 1001, 1002, 1003]
+    results = {task: [run_expert(EpisodeSpec("metaworld", task, "visual_matching", s)).success for s in seeds]
+               for task in TASKS}
+    overall = np.mean([ok for oks in results.values() for ok in oks])
+    assert overall >= 0.9, results
+    assert all(sum(oks) >= 3 for oks in results.values()), results
