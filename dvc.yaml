@@ -112,7 +112,8 @@ stages:
         - dataset.image_size
       outs:
         - goals/index/${item}-${goals.seed}.json
-        - goals/cache/${item}-${goals.seed}
+        - goals/cache/${item}-${goals.seed}:
+            persist: true   # content-addressed: a rerun reuses every entry still valid
       metrics:
         - metrics/goals/${item}-${goals.seed}.json: {cache: false}
 
@@ -137,7 +138,8 @@ stages:
         - dataset.image_size
       outs:
         - goals/index/${evaluate.goal_source}-${item}.json
-        - goals/cache/${evaluate.goal_source}-${item}
+        - goals/cache/${evaluate.goal_source}-${item}:
+            persist: true
       metrics:
         - metrics/goals/${evaluate.goal_source}-${item}.json: {cache: false}
 

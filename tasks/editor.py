@@ -1,0 +1,60 @@
+"""Stages editor_pretrain, editor_lora and editor_susie over gift_core.editor."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from prefect import task
+
+from gift_core import paths
+from gift_core.config import Params
+from gift_core.editor.data import load_triples
+from gift_core.editor.lora import train_editor_lora
+from gift_core.editor.pretrain import train_editor_base
+from gift_core.editor.susie import train_susie
+from tasks.tracking import stage_run, write_metrics
+
+
+def editor_base(params: Params) -> str:
+    """The editor's base checkpoint: the in-pipeline pretrained tiny model, or a hub id / local folder."""
+    return str(paths.editor_base_dir()) if params.editor.base == "embedded" else params.editor.base
+
+
+def _train_triples(params: Params):
+    return load_triples(paths.split_dir(params.dataset.benchmark), "train")
+
+
+@task(name="editor_pretrain")
+def editor_pretrain(params: Params) -> dict:
+    out = paths.editor_base_dir()
+    with stage_run(params, "editor_pretrain", "editor_pretrain", log_params={"pretrain": params.editor.pretrain.model_dump(),
+                                                                              "resolution": params.editor.resolution}):
+        if params.editor.base != "embedded":
+            # Paper scale: the public checkpoint is the base; record which one instead of pretraining.
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "BASE.json").write_text(json.dumps({"base": params.editor.base}))
+            metrics = {"pretrained_here": False, "base": params.editor.base}
+        else:
+            metrics = {"pretrained_here": True, **train_editor_base(_train_triples(params), out, params.editor,
+                                                                    seed=params.seed)}
+        write_metrics(paths.metrics_path("editor_pretrain", "base"), metrics)
+        return metrics
+
+
+@task(name="editor_lora")
+def editor_lora(params: Params) -> dict:
+    with stage_run(params, "editor_lora", "editor_lora", log_params={"lora": params.editor.lora.model_dump()}):
+        metrics = train_editor_lora(_train_triples(params), editor_base(params), paths.editor_lora_dir(),
+                                    params.editor, seed=params.seed)
+        write_metrics(paths.metrics_path("editor_lora", "lora"), metrics)
+        return metrics
+
+
+@task(name="editor_susie")
+def editor_susie(params: Params) -> dict:
+    with stage_run(params, "editor_susie", "editor_susie"):
+        metrics = train_susie(_train_triples(params), editor_base(params), paths.editor_susie_dir(), params.editor,
+                              seed=params.seed)
+        write_metrics(paths.metrics_path("editor_susie", "susie"), metrics)
+        return metrics

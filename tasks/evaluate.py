@@ -1,0 +1,97 @@
+"""Stage evaluate@backbone-policy-benchmark-setting(-source-seed): closed-loop rollouts of one policy.
+
+The episodes fan out as mapped Prefect tasks (one shard per worker); each shard drives its own spawned
+rollout process, so the task runner (params orchestration.task_runner) only schedules. A Dask or Ray
+runner is a params switch.
+"""
+
+from __future__ import annotations
+
+import time
+
+from prefect import flow, task, unmapped
+from prefect.cache_policies import NO_CACHE
+
+from gift_core import evaluate as rollouts
+from gift_core import paths
+from gift_core.config import Params
+from gift_core.goals import load_goals
+from tasks.runners import task_runner
+from tasks.tracking import stage_run, write_metrics
+
+
+@task(name="rollout-shard", task_run_name="rollouts {shard_index}", retries=1, retry_delay_seconds=2,
+      cache_policy=NO_CACHE)
+def rollout_shard(policy_dir: str, specs: list, goals: dict | None, image_size: int, shard_index: int) -> dict:
+    return rollouts.evaluate(policy_dir, specs, goals, workers=1, image_size=image_size, progress=True)
+
+
+def shard(items: list, count: int) -> list[list]:
+    return [items[i::count] for i in range(count) if items[i::count]]
+
+
+def evaluation_name(backbone: str, variant: str, benchmark: str, setting: str, source: str, seed: int) -> str:
+    return f"{backbone}-{variant}-{benchmark}-{setting}-{source}-{seed}"
+
+
+def benchmark_tasks(params: Params, benchmark: str) -> list[str]:
+    """The embedded benchmark evaluates the dataset's families; another benchmark evaluates all its tasks."""
+    if benchmark == params.dataset.benchmark:
+        return params.dataset.task_families
+    from gift_core.sim.registry import get_benchmark
+
+    return get_benchmark(benchmark).task_names()
+
+
+def run_rollouts(params: Params, policy_dir: str, specs: list, goals: dict | None) -> dict:
+    """Fan the episodes out over mapped tasks inside a flow run, then merge the shards."""
+    workers = min(params.evaluate.workers, len(specs))
+
+    @flow(name="evaluate-rollouts", task_runner=task_runner(params.orchestration.task_runner, workers))
+    def evaluate_rollouts() -> list[dict]:
+        shards = shard(specs, workers)
+        futures = rollout_shard.map(unmapped(policy_dir), shards, unmapped(goals),
+                                    unmapped(params.dataset.image_size), list(range(len(shards))))
+        return [f.result() for f in futures]
+
+    records = [r for part in evaluate_rollouts() for r in part["records"]]
+    results = [rollouts.EpisodeResult(**r) for r in records]
+    results.sort(key=lambda r: (r.setting, r.task, r.seed))
+    return {**rollouts.summarize(results), "records": [r.__dict__ for r in results]}
+
+
+@task(name="evaluate")
+def evaluate(params: Params, backbone: str, variant: str, benchmark: str, setting: str, source: str,
+             seed: int) -> dict:
+    if variant != "base" and variant not in params.variants:
+        raise ValueError(f"unknown policy variant {variant!r}; valid: ['base', *{sorted(params.variants)}]")
+    uses_goal = variant != "base" and params.variants[variant].goal
+    name = evaluation_name(backbone, variant, benchmark, setting, source, seed)
+    tasks = benchmark_tasks(params, benchmark)
+    specs = rollouts.eval_specs(benchmark, tasks, [setting], params.evaluate.trials_per_task,
+                                params.evaluate.seed_offset)
+    tags = {"backbone": backbone, "variant": variant, "benchmark": benchmark, "setting": setting,
+            "source": source if uses_goal else "none", "goal_seed": str(seed)}
+    with stage_run(params, "evaluate", f"evaluate-{name}", tags=tags,
+                   log_params={"trials_per_task": params.evaluate.trials_per_task}):
+        goals = None
+        if uses_goal:
+            goals = load_goals(paths.goal_index_path(source, seed), paths.goal_cache_dir() / f"{source}-{seed}")
+            goals = {s.key: goals[s.key] for s in specs}
+        started = time.perf_counter()
+        summary = run_rollouts(params, str(paths.policy_dir(backbone, variant)), specs, goals)
+        wall = time.perf_counter() - started
+        per_task = summary["per_task"][setting]
+        metrics = {
+            "backbone": backbone, "policy": variant, "benchmark": benchmark, "setting": setting,
+            "source": source, "seed": seed, "uses_goal": uses_goal,
+            "trials_per_task": params.evaluate.trials_per_task, "episodes": summary["episodes"],
+            "success": {t: v["success_rate"] for t, v in per_task.items()},
+            "episode_length": {t: v["mean_length"] for t, v in per_task.items()},
+            "success_mean": summary["per_setting"][setting]["success_rate"],
+            "mean_episode_length": summary["per_setting"][setting]["mean_length"],
+            "step_latency_ms": summary["step_latency_ms"], "reset_latency_ms": summary["reset_latency_ms"],
+            "episode_seconds": summary["episode_seconds"], "wall_seconds": wall,
+        }
+        write_metrics(paths.metrics_path("evaluate", name), metrics)
+        return {k: v for k, v in metrics.items() if k not in ("episode_length",)}

@@ -1,0 +1,90 @@
+"""Stages goals@source(-seed) and edit_quality over gift_core.goals and gift_core.editor.
+
+Goal generation fans out as mapped Prefect tasks over shards of the evaluation episodes; every shard
+writes into the same content-addressed cache (entries are written atomically, so shards never clash).
+"""
+
+from __future__ import annotations
+
+import time
+
+import mlflow
+from prefect import flow, task, unmapped
+from prefect.cache_policies import NO_CACHE
+
+from gift_core import paths
+from gift_core.config import Params
+from gift_core.editor.data import load_triples
+from gift_core.editor.sources import SourceContext, build_source
+from gift_core.evaluate import eval_specs
+from gift_core.goals import episode_requests, generate_goals, save_goal_index
+from gift_core.quality import measure_edit_quality
+from tasks.editor import editor_base
+from tasks.evaluate import benchmark_tasks, shard
+from tasks.runners import task_runner
+from tasks.tracking import stage_run, write_metrics
+
+EDITOR_SOURCES = ("ours", "turbo", "susie")
+
+
+def source_context(params: Params) -> SourceContext:
+    return SourceContext(editor=params.editor, base=editor_base(params), lora_dir=paths.editor_lora_dir(),
+                         susie_dir=paths.editor_susie_dir(), degraded=params.goals.degraded)
+
+
+def evaluation_specs(params: Params) -> list:
+    """Every episode any evaluate stage will run: all benchmarks, settings, tasks and trials."""
+    return [spec for benchmark in params.evaluate.benchmarks
+            for spec in eval_specs(benchmark, benchmark_tasks(params, benchmark), params.evaluate.settings,
+                                   params.evaluate.trials_per_task, params.evaluate.seed_offset)]
+
+
+@task(name="goal-shard", task_run_name="goals {source_name} shard {shard_index}", retries=1, cache_policy=NO_CACHE)
+def goal_shard(params: Params, source_name: str, seed: int, episodes: list, cache_dir: str,
+               shard_index: int) -> tuple[dict, dict]:
+    source = build_source(source_name, source_context(params))
+    return generate_goals(episodes, source, seed, cache_dir, progress=True)
+
+
+@task(name="goals")
+def goals(params: Params, source: str, seed: int) -> dict:
+    if source not in params.goals.sources:
+        raise ValueError(f"goal source {source!r} is not in goals.sources {params.goals.sources}")
+    name = f"{source}-{seed}"
+    cache_dir = str(paths.goal_cache_dir() / name)
+    # Editors run in this process's threads (torch releases the GIL); the expert-based ones are cheap.
+    workers = params.evaluate.workers if source in EDITOR_SOURCES else 1
+    with stage_run(params, "goals", f"goals-{name}", tags={"source": source, "goal_seed": str(seed)}):
+        episodes = episode_requests(evaluation_specs(params), params.dataset.image_size)
+        shards = shard(episodes, workers)
+
+        @flow(name="generate-goals", task_runner=task_runner(params.orchestration.task_runner, workers))
+        def generate() -> list:
+            futures = goal_shard.map(unmapped(params), unmapped(source), unmapped(seed), shards, unmapped(cache_dir),
+                                     list(range(len(shards))))
+            return [f.result() for f in futures]
+
+        started = time.perf_counter()
+        parts = generate()
+        seconds = time.perf_counter() - started
+        index = {k: v for part_index, _ in parts for k, v in part_index.items()}
+        save_goal_index(index, paths.goal_index_path(source, seed))
+        generated = sum(stats["generated"] for _, stats in parts)
+        metrics = {"source": source, "seed": seed, "episodes": len(index), "generated": generated,
+                   "hits": sum(stats["hits"] for _, stats in parts), "seconds": seconds,
+                   "seconds_per_goal": seconds / generated * workers if generated else None}
+        write_metrics(paths.metrics_path("goals", name), {k: v for k, v in metrics.items() if v is not None})
+        return metrics
+
+
+@task(name="edit_quality")
+def edit_quality(params: Params) -> dict:
+    grid_dir = paths.REPORTS / "goal_grids"
+    with stage_run(params, "edit_quality", "edit_quality"):
+        triples = load_triples(paths.split_dir(params.dataset.benchmark), "eval")
+        context = source_context(params)
+        sources = [build_source(name, context) for name in params.goals.sources]
+        results = measure_edit_quality(triples, sources, params.goals.seed, grid_dir, params.dataset.benchmark)
+        write_metrics(paths.metrics_path("edit_quality", "quality"), results)
+        mlflow.log_artifacts(str(grid_dir), "goal_grids")
+        return results
