@@ -7,14 +7,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
-import sys
-import time
-import urllib.request
 
 from prefect import serve
 
 from flows.pipelines import gift_ablation, gift_pipeline, gift_seeds
+from tasks.prefect_server import start_server, wait_for_server
 
 ABLATIONS = ("injection", "modality", "goal_quality")
 
@@ -27,24 +24,6 @@ def deployments(profile: str | None = None) -> list:
           for family in ABLATIONS],
         gift_seeds.to_deployment(name="seeds", parameters=shared),
     ]
-
-
-def wait_for_server(api_url: str, timeout: float = 120.0) -> None:
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        try:
-            with urllib.request.urlopen(f"{api_url}/health", timeout=2) as response:
-                if response.status == 200:
-                    return
-        except OSError:
-            time.sleep(1)
-    raise TimeoutError(f"Prefect server at {api_url} did not answer within {timeout:.0f} s")
-
-
-def start_server(port: int) -> subprocess.Popen:
-    """A local Prefect server on the loopback interface (the caller stops it)."""
-    return subprocess.Popen([sys.executable, "-m", "prefect", "server", "start", "--host", "127.0.0.1",
-                             "--port", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
 
 
 def main() -> None:

@@ -112,11 +112,12 @@ def pipeline(
     profile: Optional[str] = typer.Option(None),
     force: bool = typer.Option(False, help="pass --force to dvc repro"),
 ):
-    """`dvc repro` inside one MLflow parent run, so every stage run nests under it."""
+    """`dvc repro` inside one MLflow parent run (every stage run nests under it) and one Prefect server."""
+    from tasks.prefect_server import local_server
     from tasks.tracking import pipeline_run
 
     params = _load(None, profile)
-    with pipeline_run(params, f"pipeline-{params.profile}"):
+    with local_server(), pipeline_run(params, f"pipeline-{params.profile}"):
         command = ["dvc", "repro", *(["--force"] if force else []), *(targets or [])]
         code = subprocess.call(command)
     raise typer.Exit(code)

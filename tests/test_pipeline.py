@@ -1,0 +1,150 @@
+"""The whole graph on the smoke profile, in a fresh copy of the repo: real DVC, Prefect, MLflow (sqlite)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from tasks.prefect_server import free_port, start_server, wait_for_server
+
+ROOT = Path(__file__).resolve().parent.parent
+pytestmark = pytest.mark.slow
+
+
+def _run(command: list[str], repo: Path, env: dict, timeout: float = 900, check: bool = True):
+    result = subprocess.run(command, cwd=repo, env=env, capture_output=True, text=True, timeout=timeout)
+    if check and result.returncode:
+        raise AssertionError(f"{' '.join(command)} exited {result.returncode}:\n{result.stdout[-4000:]}\n"
+                             f"{result.stderr[-6000:]}")
+    return result
+
+
+def _copy_checkout(dest: Path) -> None:
+    listed = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True,
+                            text=True, check=True).stdout.split()
+    for name in listed:
+        source = ROOT / name
+        if source.is_file():
+            (dest / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, dest / name)
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    repo = tmp_path_factory.mktemp("smoke") / "repo"
+    repo.mkdir()
+    _copy_checkout(repo)
+    env = {**os.environ, "PYTHONPATH": str(repo), "PREFECT_HOME": str(repo / ".prefect"),
+           "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "PREFECT_LOGGING_LEVEL": "WARNING",
+           "GIT_AUTHOR_NAME": "gift-test", "GIT_AUTHOR_EMAIL": "test@localhost",
+           "GIT_COMMITTER_NAME": "gift-test", "GIT_COMMITTER_EMAIL": "test@localhost"}
+    env.pop("PREFECT_API_URL", None)
+    env.pop("GIFT_PROFILE", None)
+    bin_dir = str(Path(sys.executable).parent)
+    env["PATH"] = bin_dir + os.pathsep + env["PATH"]
+    _run(["git", "init", "-q"], repo, env)
+    _run([sys.executable, "-m", "tasks.cli", "use-profile", "smoke"], repo, env)
+    _run(["git", "add", "-A"], repo, env)
+    _run(["git", "commit", "-qm", "smoke"], repo, env)
+    port = free_port()
+    server = start_server(port, str(repo.parent / "prefect-server.log"))
+    api_url = f"http://127.0.0.1:{port}/api"
+    try:
+        wait_for_server(api_url, process=server)
+        env_with_server = {**env, "PREFECT_API_URL": api_url}
+        started = time.perf_counter()
+        _run([sys.executable, "-m", "tasks.cli", "pipeline"], repo, env_with_server, timeout=1200)
+        yield {"repo": repo, "env": env, "server_env": env_with_server, "seconds": time.perf_counter() - started}
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+
+
+def test_reports_come_from_stage_metrics(smoke):
+    tables = smoke["repo"] / "reports" / "tables"
+    main = (tables / "main_tabletop.md").read_text()
+    evaluation = json.loads(next((smoke["repo"] / "metrics" / "evaluate").glob("mini-cogact-gift-*-ours-42.json"))
+                            .read_text())
+    assert f"{100 * evaluation['success_mean']:.1f}" in main
+    for name in ("ablation_injection", "ablation_modality", "ablation_goal_quality", "seed_robustness", "overhead",
+                 "edit_quality"):
+        assert (tables / f"{name}.md").exists(), name
+    assert (smoke["repo"] / "reports" / "figures" / "main_tabletop.png").stat().st_size > 1000
+    assert list((smoke["repo"] / "reports" / "goal_grids").glob("*.png"))
+
+
+def test_second_repro_is_a_no_op(smoke):
+    result = _run(["dvc", "repro"], smoke["repo"], smoke["server_env"])
+    assert "Running stage" not in result.stdout, result.stdout
+
+
+def test_changing_one_param_reruns_only_its_dependents(smoke):
+    repo = smoke["repo"]
+    original = (repo / "params.yaml").read_text()
+    params = yaml.safe_load(original)
+    params["finetune"]["lr"] = params["finetune"]["lr"] * 2
+    (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    try:
+        status = json.loads(_run(["dvc", "status", "--json"], repo, smoke["env"]).stdout)
+    finally:
+        (repo / "params.yaml").write_text(original)
+    changed = {stage.split(":")[-1] for stage in status}
+    assert any(s.startswith("finetune@") for s in changed), changed
+    assert not {"make_dataset", "split", "features", "editor_pretrain", "editor_lora"} & changed, changed
+    assert not any(s.startswith(("pretrain@", "goals@")) for s in changed), changed
+
+
+def test_mlflow_run_tree(smoke):
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{smoke['repo'] / 'mlflow' / 'mlflow.db'}")
+    experiment = client.get_experiment_by_name("gift")
+    runs = client.search_runs([experiment.experiment_id], max_results=1000)
+    parents = [r for r in runs if r.data.tags.get("stage") == "pipeline"]
+    assert parents, "no pipeline parent run"
+    parent = parents[-1]
+    children = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == parent.info.run_id]
+    stages = {r.data.tags["stage"] for r in children}
+    assert {"make_dataset", "split", "pretrain", "finetune", "goals", "evaluate", "report"} <= stages, stages
+    for run in children:
+        assert run.data.tags["params_hash"] == parent.data.tags["params_hash"]
+        assert len(run.data.tags["git_commit"]) == 40
+    evaluations = [r for r in children if r.data.tags["stage"] == "evaluate"]
+    assert all("success_mean" in r.data.metrics for r in evaluations)
+    assert {r.data.tags["variant"] for r in evaluations} >= {"base", "gift"}
+
+
+def test_served_deployment_run_completes(smoke):
+    repo, env = smoke["repo"], smoke["server_env"]
+    log = open(repo.parent / "serve.log", "w")
+    serving = subprocess.Popen([sys.executable, "-m", "flows.serve", "--no-server"], cwd=repo, env=env,
+                               stdout=log, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.time() + 120
+        while True:
+            listed = _run(["prefect", "deployment", "ls"], repo, env, check=False).stdout
+            if "gift-ablation/injection" in listed or time.time() > deadline:
+                break
+            time.sleep(2)
+        assert "gift-ablation/injection" in listed, listed
+        result = _run(["prefect", "deployment", "run", "gift-ablation/injection", "--watch",
+                       "--watch-timeout", "600"], repo, env, timeout=700)
+        assert "Completed" in result.stdout + result.stderr
+    finally:
+        serving.terminate()
+        serving.wait(timeout=30)
+        log.close()
+
+
+def test_flow_runs_without_a_server(smoke):
+    code = "from flows.pipelines import gift_seeds; r = gift_seeds(); print('TARGETS', [x['target'] for x in r])"
+    result = _run([sys.executable, "-c", code], smoke["repo"], smoke["env"], timeout=600)
+    assert "TARGETS" in result.stdout and "report" in result.stdout
