@@ -19,6 +19,7 @@ class Triples:
     instructions: list[str]
     tasks: list[str]
     episode_indices: list[int]
+    seeds: list[int]            # the episodes' simulator seeds (-1 where the split did not record one)
 
     def __len__(self) -> int:
         return len(self.instructions)
@@ -39,5 +40,5 @@ def load_triples(split_dir: str | Path, part: str) -> Triples:
     return Triples(
         first=np.stack([load(r["first"]) for r in rows]), last=np.stack([load(r["last"]) for r in rows]),
         instructions=[r["instruction"] for r in rows], tasks=[r["task"] for r in rows],
-        episode_indices=[int(r["episode_index"]) for r in rows],
+        episode_indices=[int(r["episode_index"]) for r in rows], seeds=[int(r.get("seed", -1)) for r in rows],
     )

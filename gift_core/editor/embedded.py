@@ -20,7 +20,7 @@ from gift_core.editor.prompt import MAX_SEQUENCE_LENGTH
 from gift_core.editor.tokenizers import VOCAB_SIZE, build_clip_tokenizer
 
 LATENT_CHANNELS = 8
-VAE_BLOCKS = (16, 32, 64)  # three blocks, two downsamplings: vae_scale_factor 4
+VAE_BLOCKS = (8, 16, 32)  # three blocks, two downsamplings: vae_scale_factor 4
 TEXT_DIM = 64
 BOS_ID, EOS_ID = VOCAB_SIZE - 2, VOCAB_SIZE - 1
 
@@ -34,7 +34,7 @@ def tiny_vae() -> AutoencoderKL:
     return AutoencoderKL(
         in_channels=3, out_channels=3, latent_channels=LATENT_CHANNELS, block_out_channels=VAE_BLOCKS,
         down_block_types=("DownEncoderBlock2D",) * blocks, up_block_types=("UpDecoderBlock2D",) * blocks,
-        layers_per_block=1, norm_num_groups=16, sample_size=64, scaling_factor=1.0, shift_factor=0.0,
+        layers_per_block=1, norm_num_groups=8, sample_size=64, scaling_factor=1.0, shift_factor=0.0,
         use_quant_conv=False, use_post_quant_conv=False,
     )
 

@@ -1,0 +1,194 @@
+"""Goal sources, registered by name, for the paper's "better editing helps" table.
+
+- ours:     the full pipeline (in-context prompt, inversion, structure injection, LoRA), editor.steps steps;
+- turbo:    the same with editor.turbo_steps steps (the injection fraction is kept);
+- susie:    the IP2P-style editor of susie.py (raw instruction, no diptych / inversion / injection);
+- degraded: a deliberately corrupted goal, per goals.degraded: `blur_noise` blurs and noises the GT goal;
+            `other_task` is the GT goal of the same seed and setting in a different task family;
+- gt:       the last frame of the expert demo from the same initial state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from PIL import Image, ImageFilter
+
+from gift_core.config import EditorParams
+from gift_core.editor.io import file_sha256, folder_sha256
+from gift_core.editor.pipeline import LORA_WEIGHT_NAME, GoalEditor, load_pipeline
+from gift_core.editor.susie import SusieEditor
+from gift_core.sim.base import EpisodeSpec
+from gift_core.sim.registry import get_benchmark
+from gift_core.sim.rollout import run_expert
+
+BLUR_RADIUS_FRACTION = 1 / 32   # Gaussian blur radius, as a fraction of the image side
+NOISE_STD = 40.0                # additive Gaussian noise on uint8 values
+
+
+@dataclass(frozen=True)
+class GoalRequest:
+    spec: EpisodeSpec
+    observation: np.ndarray            # uint8 (H, W, 3): the episode's first observation
+    instruction: str
+    seed: int                          # this item's own seed (derived from the run seed and the cache key)
+    gt_goal: np.ndarray | None = None  # known GT goal (held-out triples); else the expert is rolled out
+
+
+@dataclass(frozen=True)
+class SourceContext:
+    """Everything a source may need; each factory takes what it uses."""
+
+    editor: EditorParams
+    base: str | Path = ""              # FluxFillPipeline folder or hub id
+    lora_dir: str | Path | None = None
+    susie_dir: str | Path | None = None
+    degraded: str = "blur_noise"
+    device: str | None = None
+
+
+class GoalSource(ABC):
+    name: str = ""
+    batch_size: int = 16
+
+    @abstractmethod
+    def identity(self) -> dict:
+        """What, besides observation, instruction, source and seed, determines this source's goals."""
+
+    @abstractmethod
+    def generate(self, requests: list[GoalRequest]) -> list[np.ndarray]:
+        """One uint8 goal per request, at the observation's size."""
+
+
+SOURCES: dict[str, Callable[[SourceContext], GoalSource]] = {}
+
+
+def register(name: str):
+    def decorate(factory):
+        SOURCES[name] = factory
+        return factory
+    return decorate
+
+
+def build_source(name: str, context: SourceContext) -> GoalSource:
+    if name not in SOURCES:
+        raise ValueError(f"unknown goal source {name!r}; registered: {sorted(SOURCES)}")
+    source = SOURCES[name](context)
+    source.name = name
+    return source
+
+
+def model_id(base: str | Path) -> str:
+    """A hub id as is; a local folder by its content hash."""
+    return f"sha256:{folder_sha256(Path(base))}" if Path(base).is_dir() else str(base)
+
+
+def _identity(base=None, lora=None, steps=None, alpha=None, inject_frac=None, **extra) -> dict:
+    return {"base": base, "lora": lora, "steps": steps, "alpha": alpha, "inject_frac": inject_frac, **extra}
+
+
+class EditorSource(GoalSource):
+    def __init__(self, context: SourceContext, steps: int):
+        p = context.editor
+        if context.lora_dir is None:
+            raise ValueError("the editor sources need a trained LoRA folder (context.lora_dir)")
+        pipe = load_pipeline(context.base, p.dtype, context.lora_dir, p.cpu_offload, context.device)
+        self.editor = GoalEditor(pipe, p.resolution, steps, p.alpha, p.inject_frac, p.guidance_scale)
+        self._identity = _identity(
+            model_id(context.base), file_sha256(Path(context.lora_dir) / LORA_WEIGHT_NAME), steps, p.alpha,
+            p.inject_frac, resolution=p.resolution, guidance_scale=p.guidance_scale, dtype=p.dtype)
+
+    def identity(self) -> dict:
+        return self._identity
+
+    def generate(self, requests: list[GoalRequest]) -> list[np.ndarray]:
+        return self.editor.generate([r.observation for r in requests], [r.instruction for r in requests],
+                                    [r.seed for r in requests])
+
+
+@register("ours")
+def ours(context: SourceContext) -> GoalSource:
+    return EditorSource(context, context.editor.steps)
+
+
+@register("turbo")
+def turbo(context: SourceContext) -> GoalSource:
+    return EditorSource(context, context.editor.turbo_steps)
+
+
+@register("susie")
+class SusieSource(GoalSource):
+    def __init__(self, context: SourceContext):
+        p = context.editor
+        if context.susie_dir is None:
+            raise ValueError("the susie source needs a trained editor folder (context.susie_dir)")
+        self.editor = SusieEditor(context.susie_dir, p.resolution, p.steps, p.susie.guidance_scale,
+                                  p.susie.image_guidance_scale)
+        self._identity = _identity(model_id(context.susie_dir), None, p.steps, resolution=p.resolution,
+                                   guidance_scale=p.susie.guidance_scale,
+                                   image_guidance_scale=p.susie.image_guidance_scale)
+
+    def identity(self) -> dict:
+        return self._identity
+
+    def generate(self, requests: list[GoalRequest]) -> list[np.ndarray]:
+        return self.editor.generate([r.observation for r in requests], [r.instruction for r in requests],
+                                    [r.seed for r in requests])
+
+
+def gt_goal(request: GoalRequest) -> np.ndarray:
+    if request.gt_goal is not None:
+        return request.gt_goal
+    return run_expert(request.spec, image_size=request.observation.shape[0]).goal_image
+
+
+@register("gt")
+class GTSource(GoalSource):
+    def __init__(self, context: SourceContext):
+        pass
+
+    def identity(self) -> dict:
+        return _identity()
+
+    def generate(self, requests: list[GoalRequest]) -> list[np.ndarray]:
+        return [gt_goal(r) for r in requests]
+
+
+def blur_noise(image: np.ndarray, seed: int) -> np.ndarray:
+    radius = image.shape[0] * BLUR_RADIUS_FRACTION
+    blurred = np.asarray(Image.fromarray(image).filter(ImageFilter.GaussianBlur(radius)), dtype=np.float32)
+    noise = np.random.default_rng(seed).normal(0.0, NOISE_STD, image.shape)
+    return np.clip(blurred + noise, 0, 255).round().astype(np.uint8)
+
+
+def other_task_goal(request: GoalRequest) -> np.ndarray:
+    """GT goal of the same benchmark, setting and seed in another task family (picked by the item seed)."""
+    spec = request.spec
+    others = [t for t in get_benchmark(spec.benchmark).task_names() if t != spec.task]
+    if not others:
+        raise ValueError(f"benchmark {spec.benchmark!r} has no task other than {spec.task!r}")
+    task = others[np.random.default_rng(request.seed).integers(len(others))]
+    return run_expert(dataclasses.replace(spec, task=task), image_size=request.observation.shape[0]).goal_image
+
+
+@register("degraded")
+class DegradedSource(GoalSource):
+    MODES = ("blur_noise", "other_task")
+
+    def __init__(self, context: SourceContext):
+        if context.degraded not in self.MODES:
+            raise ValueError(f"unknown degraded mode {context.degraded!r}; valid: {list(self.MODES)}")
+        self.mode = context.degraded
+
+    def identity(self) -> dict:
+        return _identity(mode=self.mode, blur=BLUR_RADIUS_FRACTION, noise=NOISE_STD)
+
+    def generate(self, requests: list[GoalRequest]) -> list[np.ndarray]:
+        if self.mode == "other_task":
+            return [other_task_goal(r) for r in requests]
+        return [blur_noise(gt_goal(r), r.seed) for r in requests]

@@ -1,0 +1,168 @@
+"""Content-addressed goal cache and the goal stage's body.
+
+An entry is `<cache>/<key[:2]>/<key>.png` plus a JSON sidecar `<key>.json`. The key hashes the observation
+bytes, the instruction, the source name, the seed and the source's identity (editor base id, LoRA file hash,
+steps, alpha, inject_frac, ...). Writes go to a temp file renamed into place, PNG first and sidecar last,
+under an exclusive lock per key, so a present sidecar means a complete entry and two concurrent generators
+never interleave one entry's files.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import io
+import json
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+from tqdm.auto import tqdm
+
+from gift_core.editor.sources import GoalRequest, GoalSource
+from gift_core.sim.base import EpisodeSpec
+from gift_core.sim.rollout import first_observation
+
+KEY_VERSION = 1
+
+
+def observation_digest(observation: np.ndarray) -> str:
+    digest = hashlib.sha256(f"{observation.dtype}{observation.shape}".encode())
+    digest.update(np.ascontiguousarray(observation).tobytes())
+    return digest.hexdigest()
+
+
+def cache_key(observation: np.ndarray, instruction: str, source: str, seed: int, identity: dict) -> str:
+    fields = {"version": KEY_VERSION, "observation": observation_digest(observation), "instruction": instruction,
+              "source": source, "seed": seed, **identity}
+    return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()
+
+
+def item_seed(key: str) -> int:
+    """Per-goal noise seed, a function of the key (which already hashes the run seed)."""
+    return int(key[:8], 16)
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    handle, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "wb") as out:
+            out.write(data)
+            out.flush()
+            os.fsync(out.fileno())
+        os.replace(temp, path)
+    except BaseException:
+        Path(temp).unlink(missing_ok=True)
+        raise
+
+
+class GoalCache:
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+
+    def paths(self, key: str) -> tuple[Path, Path]:
+        if len(key) != 64 or any(c not in "0123456789abcdef" for c in key):
+            raise ValueError(f"not a goal cache key: {key!r}")
+        folder = self.root / key[:2]
+        return folder / f"{key}.png", folder / f"{key}.json"
+
+    def __contains__(self, key: str) -> bool:
+        return self.paths(key)[1].exists()
+
+    @contextmanager
+    def _lock(self, key: str):
+        png, _ = self.paths(key)
+        png.parent.mkdir(parents=True, exist_ok=True)
+        with open(png.with_suffix(".lock"), "w") as handle:
+            fcntl.flock(handle, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(handle, fcntl.LOCK_UN)
+
+    def put(self, key: str, image: np.ndarray, meta: dict) -> bool:
+        """Store one goal; False (and nothing written) if the entry already exists."""
+        if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+            raise ValueError(f"a goal is a uint8 (H, W, 3) image, got {image.dtype} {image.shape}")
+        png, sidecar = self.paths(key)
+        with self._lock(key):
+            if sidecar.exists():
+                return False
+            buffer = io.BytesIO()
+            Image.fromarray(image).save(buffer, format="PNG")
+            data = buffer.getvalue()
+            _write_atomic(png, data)
+            meta = {**meta, "key": key, "png_sha256": hashlib.sha256(data).hexdigest(), "shape": list(image.shape)}
+            _write_atomic(sidecar, json.dumps(meta, indent=1, sort_keys=True).encode())
+        return True
+
+    def meta(self, key: str) -> dict:
+        sidecar = self.paths(key)[1]
+        if not sidecar.exists():
+            raise KeyError(f"no goal cached under {key} in {self.root}")
+        return json.loads(sidecar.read_text())
+
+    def get(self, key: str) -> np.ndarray:
+        meta = self.meta(key)
+        png = self.paths(key)[0]
+        data = png.read_bytes()
+        if hashlib.sha256(data).hexdigest() != meta["png_sha256"]:
+            raise ValueError(f"corrupt goal cache entry {png}: its hash does not match the sidecar")
+        return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
+
+
+def episode_requests(specs: list[EpisodeSpec], image_size: int, progress: bool = True) -> list[tuple]:
+    """(spec, first observation, instruction) of each evaluation episode (one env reset each)."""
+    rows = []
+    for spec in tqdm(specs, desc="first observations", disable=not progress, leave=False):
+        obs, info = first_observation(spec, image_size)
+        rows.append((spec, obs["image"], info["instruction"]))
+    return rows
+
+
+def generate_goals(episodes: list[tuple], source: GoalSource, seed: int, cache_dir: str | Path,
+                   progress: bool = True, gt_goals: list[np.ndarray] | None = None) -> tuple[dict[str, str], dict]:
+    """Fill the cache for every (spec, observation, instruction) episode; returns (spec.key -> cache key, stats).
+
+    Hits are skipped, misses generated in batches of source.batch_size.
+    """
+    cache = GoalCache(cache_dir)
+    identity = source.identity()
+    index, misses = {}, []
+    bar = tqdm(total=len(episodes), desc=f"goals {source.name}-{seed}", disable=not progress)
+    for i, (spec, observation, instruction) in enumerate(episodes):
+        key = cache_key(observation, instruction, source.name, seed, identity)
+        index[spec.key] = key
+        if key in cache:
+            bar.update()
+        else:
+            misses.append(GoalRequest(spec, observation, instruction, item_seed(key),
+                                      None if gt_goals is None else gt_goals[i]))
+    written = 0
+    for start in range(0, len(misses), source.batch_size):
+        batch = misses[start : start + source.batch_size]
+        for request, goal in zip(batch, source.generate(batch)):
+            key = index[request.spec.key]
+            written += cache.put(key, goal, {"spec": request.spec.key, "instruction": request.instruction,
+                                             "source": source.name, "seed": seed, "identity": identity})
+            bar.update()
+    bar.close()
+    return index, {"episodes": len(episodes), "hits": len(episodes) - len(misses), "generated": written}
+
+
+def save_goal_index(index: dict[str, str], path: str | Path) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _write_atomic(path, json.dumps(index, indent=1, sort_keys=True).encode())
+
+
+def load_goals(index_path: str | Path, cache_dir: str | Path) -> dict[str, np.ndarray]:
+    """spec.key -> uint8 goal image, for every episode of a goal index."""
+    index_path = Path(index_path)
+    if not index_path.exists():
+        raise FileNotFoundError(f"goal index missing: {index_path} (run the goals stage)")
+    cache = GoalCache(cache_dir)
+    return {spec_key: cache.get(key) for spec_key, key in json.loads(index_path.read_text()).items()}

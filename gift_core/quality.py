@@ -1,0 +1,117 @@
+"""Edit quality of generated goals against the GT goal: PSNR, SSIM, and MobileNetV2 feature cosine."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+import torch.nn.functional as F  # noqa: E402
+
+SSIM_WINDOW, SSIM_SIGMA = 11, 1.5
+SSIM_C1, SSIM_C2 = (0.01 * 255) ** 2, (0.03 * 255) ** 2
+
+
+def _check_pair(a: np.ndarray, b: np.ndarray) -> None:
+    if a.shape != b.shape or a.dtype != np.uint8 or b.dtype != np.uint8 or a.ndim != 4:
+        raise ValueError(f"expected two uint8 (N, H, W, 3) batches of one shape, got {a.dtype}{a.shape} "
+                         f"and {b.dtype}{b.shape}")
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per-image PSNR in dB of uint8 (N, H, W, 3) batches (identical images give inf)."""
+    _check_pair(a, b)
+    mse = ((a.astype(np.float64) - b.astype(np.float64)) ** 2).mean(axis=(1, 2, 3))
+    with np.errstate(divide="ignore"):
+        return 10.0 * np.log10(255.0**2 / mse)
+
+
+def ssim(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per-image SSIM (Wang et al. 2004: 11x11 Gaussian window, sigma 1.5, per channel, averaged)."""
+    _check_pair(a, b)
+    x = torch.from_numpy(a).permute(0, 3, 1, 2).double()
+    y = torch.from_numpy(b).permute(0, 3, 1, 2).double()
+    coords = torch.arange(SSIM_WINDOW, dtype=torch.float64) - SSIM_WINDOW // 2
+    g = torch.exp(-(coords**2) / (2 * SSIM_SIGMA**2))
+    g = g / g.sum()
+    window = (g[:, None] * g[None, :]).expand(3, 1, SSIM_WINDOW, SSIM_WINDOW)
+    blur = lambda z: F.conv2d(z, window, groups=3)  # noqa: E731  (valid region only)
+    mu_x, mu_y = blur(x), blur(y)
+    var_x, var_y, cov = blur(x * x) - mu_x**2, blur(y * y) - mu_y**2, blur(x * y) - mu_x * mu_y
+    index = ((2 * mu_x * mu_y + SSIM_C1) * (2 * cov + SSIM_C2)) / (
+        (mu_x**2 + mu_y**2 + SSIM_C1) * (var_x + var_y + SSIM_C2))
+    return index.mean(dim=(1, 2, 3)).numpy()
+
+
+def feature_cosine(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per-image cosine similarity of the frozen MobileNetV2 feature maps (gift_core.encoders)."""
+    from gift_core.encoders import encode_images
+
+    _check_pair(a, b)
+    return F.cosine_similarity(encode_images(a).flatten(1), encode_images(b).flatten(1), dim=1).numpy()
+
+
+def edit_quality(goals: np.ndarray, gt_goals: np.ndarray) -> dict[str, float]:
+    """Mean PSNR (finite values), SSIM and feature cosine of generated goals against GT goals."""
+    values = psnr(goals, gt_goals)
+    finite = values[np.isfinite(values)]
+    return {"psnr": float(finite.mean()) if len(finite) else float("inf"),
+            "ssim": float(ssim(goals, gt_goals).mean()),
+            "feature_cosine": float(feature_cosine(goals, gt_goals).mean()), "n": int(len(goals))}
+
+
+def save_goal_grid(observations: np.ndarray, goals: np.ndarray, gt_goals: np.ndarray, path: str | Path,
+                   instructions: list[str] | None = None, rows: int = 6, title: str = "") -> Path:
+    """A PNG grid, one row per episode: observation | generated goal | GT goal."""
+    rows = min(rows, len(goals))
+    fig, axes = plt.subplots(rows, 3, figsize=(6, 2.1 * rows), squeeze=False)
+    for row in range(rows):
+        for col, (image, label) in enumerate(zip((observations[row], goals[row], gt_goals[row]),
+                                                 ("observation", "generated goal", "GT goal"))):
+            ax = axes[row, col]
+            ax.imshow(image)
+            ax.set_xticks([]), ax.set_yticks([])
+            if row == 0:
+                ax.set_title(label, fontsize=9)
+        if instructions:
+            axes[row, 0].set_ylabel(instructions[row], fontsize=6, wrap=True)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def measure_edit_quality(triples, sources: list, seed: int, grid_dir: str | Path, benchmark: str,
+                         setting: str = "visual_matching", rows: int = 6) -> dict[str, dict]:
+    """Generate a goal for every held-out triple with each source and score it against the triple's last frame.
+
+    `triples` is gift_core.editor.data.Triples, `sources` built GoalSources. Saves <grid_dir>/<source>.png.
+    """
+    from gift_core.editor.sources import GoalRequest
+    from gift_core.goals import cache_key, item_seed
+    from gift_core.sim.base import EpisodeSpec
+
+    results = {}
+    for source in sources:
+        identity, requests = source.identity(), []
+        for i in range(len(triples)):
+            key = cache_key(triples.first[i], triples.instructions[i], source.name, seed, identity)
+            spec = EpisodeSpec(benchmark, triples.tasks[i], setting, triples.seeds[i])
+            requests.append(GoalRequest(spec, triples.first[i], triples.instructions[i], item_seed(key),
+                                        triples.last[i]))
+        goals = []
+        for start in range(0, len(requests), source.batch_size):
+            goals += source.generate(requests[start : start + source.batch_size])
+        goals = np.stack(goals)
+        results[source.name] = edit_quality(goals, triples.last)
+        save_goal_grid(triples.first, goals, triples.last, Path(grid_dir) / f"{source.name}.png",
+                       triples.instructions, rows, title=f"{source.name} (seed {seed})")
+    return results
