@@ -47,13 +47,16 @@ class EpisodeResult:
     length: int
     policy_seconds: float      # total time inside policy.reset_episode + act over the episode
     goal_seconds: float        # of which: reset_episode (F_g and text encoded once)
+    seconds: float             # wall time of the whole episode (simulator and policy)
 
 
 def rollout(policy: MiniVLA, spec: EpisodeSpec, goal_image: np.ndarray | None = None,
-            image_size: int = 128) -> EpisodeResult:
-    """One closed-loop episode of `policy` from `spec` (until success or the benchmark's step limit)."""
+            image_size: int = 128, max_steps: int | None = None) -> EpisodeResult:
+    """One closed-loop episode of `policy` from `spec`: until success, the benchmark's step limit, or
+    after `max_steps` steps when given."""
     env = make_env(spec.benchmark, spec.task, spec.setting, image_size)
     try:
+        episode_start = time.perf_counter()
         obs, info = env.reset(seed=spec.seed)
         start = time.perf_counter()
         policy.reset_episode(info["instruction"], goal_image, seed=spec.seed)
@@ -65,9 +68,9 @@ def rollout(policy: MiniVLA, spec: EpisodeSpec, goal_image: np.ndarray | None = 
             policy_seconds += time.perf_counter() - start
             obs, _, terminated, truncated, info = env.step(action)
             length += 1
-            done = terminated or truncated
+            done = terminated or truncated or length == max_steps
         return EpisodeResult(spec.key, spec.task, spec.setting, spec.seed, bool(info["success"]), length,
-                             policy_seconds, goal_seconds)
+                             policy_seconds, goal_seconds, time.perf_counter() - episode_start)
     finally:
         env.close()
 
@@ -75,19 +78,19 @@ def rollout(policy: MiniVLA, spec: EpisodeSpec, goal_image: np.ndarray | None = 
 _WORKER: dict = {}
 
 
-def _init_worker(policy_dir: str, image_size: int) -> None:
-    torch.set_num_threads(1)
-    _WORKER["policy"] = load_policy(policy_dir)
-    _WORKER["image_size"] = image_size
+def _init_worker(policy_dir: str, image_size: int, max_steps: int | None) -> None:
+    torch.set_num_threads(1)   # one core per worker: oversubscribed threads are many times slower
+    _WORKER.update(policy=load_policy(policy_dir), image_size=image_size, max_steps=max_steps)
 
 
 def _run_one(job: tuple[EpisodeSpec, np.ndarray | None]) -> EpisodeResult:
     spec, goal = job
-    return rollout(_WORKER["policy"], spec, goal, _WORKER["image_size"])
+    return rollout(_WORKER["policy"], spec, goal, _WORKER["image_size"], _WORKER["max_steps"])
 
 
 def summarize(results: list[EpisodeResult]) -> dict:
-    """Per setting and task: success rate, mean length; overall per setting; mean per-step latency."""
+    """Per setting and task: success rate, mean length; overall per setting (mean over tasks); mean
+    per-step policy latency (act), mean reset latency (goal + text encoding) and mean episode wall time."""
     groups: dict[tuple[str, str], list[EpisodeResult]] = defaultdict(list)
     for result in results:
         groups[(result.setting, result.task)].append(result)
@@ -102,11 +105,12 @@ def summarize(results: list[EpisodeResult]) -> dict:
     act_seconds = sum(r.policy_seconds - r.goal_seconds for r in results)
     return {"per_task": dict(per_task), "per_setting": per_setting, "episodes": len(results),
             "step_latency_ms": 1000 * act_seconds / max(steps, 1),
-            "reset_latency_ms": 1000 * float(np.mean([r.goal_seconds for r in results])) if results else 0.0}
+            "reset_latency_ms": 1000 * float(np.mean([r.goal_seconds for r in results])) if results else 0.0,
+            "episode_seconds": float(np.mean([r.seconds for r in results])) if results else 0.0}
 
 
 def evaluate(policy_dir: str | Path, specs: list[EpisodeSpec], goals: Mapping[str, np.ndarray] | None = None,
-             workers: int = 1, image_size: int = 128, progress: bool = True) -> dict:
+             workers: int = 1, image_size: int = 128, max_steps: int | None = None, progress: bool = True) -> dict:
     """Roll out the saved policy on every spec; `goals` maps EpisodeSpec.key -> uint8 (H, W, 3) goal image
     (None for base / baseline policies). Returns `summarize(...)` plus the per-episode records."""
     if goals is not None:
@@ -116,7 +120,7 @@ def evaluate(policy_dir: str | Path, specs: list[EpisodeSpec], goals: Mapping[st
     jobs = [(spec, None if goals is None else np.asarray(goals[spec.key], dtype=np.uint8)) for spec in specs]
     context = multiprocessing.get_context("spawn")
     os.environ.setdefault("MUJOCO_GL", "egl")
-    with context.Pool(workers, initializer=_init_worker, initargs=(str(policy_dir), image_size)) as pool:
+    with context.Pool(workers, initializer=_init_worker, initargs=(str(policy_dir), image_size, max_steps)) as pool:
         results = list(tqdm(pool.imap_unordered(_run_one, jobs), total=len(jobs), desc=f"eval {Path(policy_dir).name}",
                             disable=not progress))
     results.sort(key=lambda r: (r.setting, r.task, r.seed))

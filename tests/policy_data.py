@@ -8,6 +8,9 @@ import torch
 from gift_core.data.episodes import Episode
 from gift_core.encoders import FEATURE_SHAPE, TEXT_DIM
 
+# One intra-op thread: on this shared 2-core machine, two spinning threads per process run many times slower.
+torch.set_num_threads(1)
+
 STATE_DIM = 8
 SMALL = {"state_dim": STATE_DIM, "dim": 32, "depth": 1, "heads": 2}   # fast test configs
 INSTRUCTIONS = ["pick up the red cube", "open the drawer", "put the blue cube in the basket"]

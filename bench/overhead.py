@@ -1,0 +1,161 @@
+"""The paper's computational-overhead table (appendix, Table "overhead") for each embedded backbone.
+
+Per family: parameters (base + GIFT extra, frozen encoders included), trainable parameters, per-step
+policy latency of base vs GIFT measured side by side (interleaved; F_g cached once per episode), peak
+memory of an inference process (max RSS, each measured in a fresh spawned process), and the time of a
+GIFT fine-tune step (cached frozen features) against a full fine-tune step of the same backbone
+(encoder unfrozen, images through it), both scaled to one epoch of the embedded dataset.
+
+    python bench/overhead.py [--families mini-cogact ...] [--rounds 30]
+Prints a table and writes bench/out/overhead.json. Ratios, not assertions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import multiprocessing
+import resource
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gift_core.encoders import encode_images, encode_texts, image_encoder, text_encoder
+from gift_core.policies import POLICIES, make_policy
+from gift_core.sim.base import EpisodeSpec
+from gift_core.sim.rollout import run_expert
+
+EPOCH_FRAMES = 189 * 42   # the embedded train split: ~189 episodes of ~42 frames (7 families x 27)
+TRAIN_BATCH = 32
+
+
+def count(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def demo_frames() -> tuple[np.ndarray, np.ndarray, str, np.ndarray]:
+    episode = run_expert(EpisodeSpec("tabletop", "put_on", "visual_matching", 0))
+    return episode.images, episode.states, episode.instruction, episode.actions
+
+
+def policies(family: str, state_dim: int):
+    torch.manual_seed(0)
+    base = make_policy(family, state_dim=state_dim).eval()
+    gift = base.with_goal_injection().eval()
+    torch.nn.init.normal_(gift.injector.zero_conv.weight, std=0.02)   # a trained-looking goal path
+    return base, gift
+
+
+def step_latency(base, gift, images, states, instruction, goal, rounds: int) -> tuple[float, float]:
+    """Median ms of one policy step (encode o_t + trunk + head), base and GIFT interleaved."""
+    text, f_g = encode_texts([instruction]), encode_images(goal[None])
+    times = {"base": [], "gift": []}
+    for i in range(rounds + 3):
+        image, state = images[i % len(images)][None], torch.from_numpy(states[i % len(states)])[None]
+        for name, policy, goal_features in (("base", base, None), ("gift", gift, f_g)):
+            start = time.perf_counter()
+            with torch.inference_mode():
+                policy.predict_chunk(encode_images(image), text, state, goal_features, torch.Generator().manual_seed(i))
+            if i >= 3:   # warm-up rounds
+                times[name].append(time.perf_counter() - start)
+    return 1000 * statistics.median(times["base"]), 1000 * statistics.median(times["gift"])
+
+
+def _peak_rss_mb(family: str, goal: bool, state_dim: int) -> float:
+    torch.set_num_threads(1)
+    images, states, instruction, _ = demo_frames()
+    base, gift = policies(family, state_dim)
+    policy = gift if goal else base
+    policy.reset_episode(instruction, images[-1] if goal else None)
+    for t in range(12):
+        policy.act({"image": images[t], "state": states[t]})
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def peak_memory(family: str, state_dim: int) -> tuple[float, float]:
+    with multiprocessing.get_context("spawn").Pool(1, maxtasksperchild=1) as pool:
+        return tuple(pool.apply(_peak_rss_mb, (family, goal, state_dim)) for goal in (False, True))
+
+
+def train_step_seconds(gift, images, states, actions, instruction, steps: int) -> tuple[float, float, float]:
+    """Seconds per step: GIFT on cached features, full fine-tune (encoder unfrozen), and encoding one batch."""
+    index = torch.arange(TRAIN_BATCH) % len(images)
+    batch_images = torch.from_numpy(images[index.numpy()])
+    goal_images = torch.from_numpy(images[-1:]).expand(TRAIN_BATCH, -1, -1, -1)
+    chunk = gift.config.chunk_size
+    padded = np.concatenate([actions, np.repeat(actions[-1:], chunk, 0)])
+    batch = {"text": encode_texts([instruction]).expand(TRAIN_BATCH, -1), "state": torch.from_numpy(states[index.numpy()]),
+             "actions": torch.from_numpy(np.stack([padded[t:t + chunk] for t in index.tolist()]))}
+    start = time.perf_counter()
+    cached = {"f_t": encode_images(images[index.numpy()]), "f_g": encode_images(images[-1:]).expand(TRAIN_BATCH, -1, -1, -1)}
+    encode_seconds = time.perf_counter() - start
+
+    lite = copy.deepcopy(gift).train()
+    lite_optimizer = torch.optim.AdamW(lite.freeze_for_finetune(), lr=1e-4)
+    full, encoder = copy.deepcopy(gift).train().requires_grad_(True), copy.deepcopy(image_encoder()).train().requires_grad_(True)
+    full_optimizer = torch.optim.AdamW([*full.parameters(), *encoder.parameters()], lr=1e-4)
+    times = {"gift": [], "full": []}
+    for i in range(steps + 1):
+        for name in ("gift", "full"):
+            start = time.perf_counter()
+            if name == "gift":
+                loss, optimizer = lite.compute_loss({**batch, **cached}, torch.Generator().manual_seed(i)), lite_optimizer
+            else:
+                features = {"f_t": encoder(batch_images), "f_g": encoder(goal_images)}
+                loss, optimizer = full.compute_loss({**batch, **features}, torch.Generator().manual_seed(i)), full_optimizer
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            if i:   # the first round warms up
+                times[name].append(time.perf_counter() - start)
+    return statistics.median(times["gift"]), statistics.median(times["full"]), encode_seconds
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--families", nargs="+", default=sorted(POLICIES), choices=sorted(POLICIES))
+    parser.add_argument("--rounds", type=int, default=30, help="interleaved latency measurements per family")
+    parser.add_argument("--train-steps", type=int, default=2, help="timed training steps per kind and family")
+    parser.add_argument("--out", type=Path, default=Path("bench/out/overhead.json"))
+    args = parser.parse_args()
+
+    images, states, instruction, actions = demo_frames()
+    encoders = count(image_encoder()) + count(text_encoder())
+    steps_per_epoch = -(-EPOCH_FRAMES // TRAIN_BATCH)
+    rows = []
+    for family in args.families:
+        base, gift = policies(family, states.shape[1])
+        base_ms, gift_ms = step_latency(base, gift, images, states, instruction, images[-1], args.rounds)
+        base_mb, gift_mb = peak_memory(family, states.shape[1])
+        gift_s, full_s, encode_s = train_step_seconds(gift, images, states, actions, instruction, args.train_steps)
+        rows.append({
+            "family": family, "params_base": count(base) + encoders, "params_gift_extra": count(gift.injector),
+            "trainable": sum(p.numel() for g in gift.gift_parameter_groups().values() for p in g),
+            "step_ms_base": base_ms, "step_ms_gift": gift_ms, "latency_ratio": gift_ms / base_ms,
+            "peak_rss_mb_base": base_mb, "peak_rss_mb_gift": gift_mb,
+            "epoch_s_gift_cached": gift_s * steps_per_epoch, "epoch_s_gift_with_encoding": (gift_s + encode_s) * steps_per_epoch,
+            "epoch_s_full": full_s * steps_per_epoch,
+            "epoch_ratio_cached": gift_s / full_s, "epoch_ratio_with_encoding": (gift_s + encode_s) / full_s,
+        })
+
+    header = (f"{'model':<13}{'params':>17}{'trainable':>11}{'step ms (B / G)':>18}{'ratio':>7}"
+              f"{'peak RSS MB (B / G)':>21}{'epoch s: GIFT / +enc / full':>30}{'ratio (+enc)':>15}")
+    print(f"CPU threads: {torch.get_num_threads()}, epoch = {EPOCH_FRAMES} frames, batch {TRAIN_BATCH}")
+    print(header)
+    for r in rows:
+        params = f"{r['params_base'] / 1e6:.2f}M+{r['params_gift_extra'] / 1e6:.2f}M"
+        print(f"{r['family']:<13}{params:>17}{r['trainable'] / 1e6:>10.2f}M"
+              f"{r['step_ms_base']:>9.1f} / {r['step_ms_gift']:<6.1f}{r['latency_ratio']:>7.3f}"
+              f"{r['peak_rss_mb_base']:>12.0f} / {r['peak_rss_mb_gift']:<6.0f}"
+              f"{r['epoch_s_gift_cached']:>12.0f} / {r['epoch_s_gift_with_encoding']:.0f} / {r['epoch_s_full']:<6.0f}"
+              f"{r['epoch_ratio_cached']:>7.3f} ({r['epoch_ratio_with_encoding']:.3f})")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()
