@@ -9,7 +9,7 @@ import numpy as np
 from gift_core.sim.base import ACTION_DIM, SETTINGS
 from gift_core.sim.tabletop import scene
 from gift_core.sim.tabletop.scene import shape_of
-from gift_core.sim.tabletop.tasks import FAMILIES, SUCCESS, TaskInstance, sample_colors, sample_task
+from gift_core.sim.tabletop.tasks import FAMILIES, SUCCESS, TaskInstance, sample_colors, sample_task, well_posed
 
 POS_SCALE = 0.02             # metres per unit action per control step (0.2 m/s at 10 Hz)
 ROT_SCALE = 0.1              # radians per unit action per control step
@@ -174,23 +174,28 @@ class TabletopEnv(gym.Env):
         return self._observation(), self._info(False)
 
     def step(self, action):
+        success = self.simulate(action)
+        truncated = self.steps >= self.max_episode_steps and not success
+        return self._observation(), float(success), success, truncated, self._info(success)
+
+    def simulate(self, action) -> bool:
+        """Apply one control step of `action` to the physics (no rendering); return task success."""
+        if self.task is None:
+            raise RuntimeError("call reset() before step()")
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (ACTION_DIM,):
             raise ValueError(f"action must have shape ({ACTION_DIM},), got {action.shape}")
         action = np.clip(action, -1.0, 1.0)
         grip = self.grip_pos()
-        target = self._target_pos + action[:3] * POS_SCALE
-        target = np.clip(np.clip(target, grip - LEASH, grip + LEASH), WORKSPACE_LOW, WORKSPACE_HIGH)
-        self._target_pos = target
+        target = np.clip(self._target_pos + action[:3] * POS_SCALE, grip - LEASH, grip + LEASH)
+        self._target_pos = np.clip(target, WORKSPACE_LOW, WORKSPACE_HIGH)
         self._target_rpy = np.clip(self._target_rpy + action[3:6] * ROT_SCALE, -RPY_LIMIT, RPY_LIMIT)
         self.data.mocap_pos[0] = self._target_pos
         self.data.mocap_quat[0] = quat_from_rpy(self._target_rpy)
         self.data.ctrl[:] = scene.FINGER_OPEN * (1.0 - action[6]) / 2.0
         mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS)
         self.steps += 1
-        success = SUCCESS[self.family.name](self, self.task)
-        truncated = self.steps >= self.max_episode_steps and not success
-        return self._observation(), float(success), success, truncated, self._info(success)
+        return SUCCESS[self.family.name](self, self.task)
 
     def render(self) -> np.ndarray:
         return self._render("front")
@@ -225,6 +230,8 @@ class TabletopEnv(gym.Env):
         region = CABINET_REGION if layout.cabinet else OPEN_REGION
         radii = [FOOTPRINT[shape_of(name)] for name in items]
         positions = sample_positions(radii, region, rng)
+        while not well_posed(self.task, dict(zip(items, positions))):
+            positions = sample_positions(radii, region, rng)
         yaws = [rng.uniform(-0.5, 0.5) if shape_of(name) == "cube" else rng.uniform(-np.pi, np.pi) for name in items]
         distractors = [d for d in scene.DISTRACTORS if self.variant and look.random() < 0.7]
         extra = sample_positions([FOOTPRINT[d] for d in distractors], region, look, list(zip(positions, radii)))

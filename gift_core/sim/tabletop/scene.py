@@ -18,7 +18,7 @@ FINGERTIP_BELOW_GRIP = 0.015
 # Graspable objects.
 CUBE_HALF = 0.02
 CAN_RADIUS, CAN_HALF = 0.02, 0.03
-OBJECT_HALF_HEIGHT = {"cube": CUBE_HALF, "can": CAN_HALF, "ball": 0.022, "bottle": 0.045}
+OBJECT_HALF_HEIGHT = {"cube": CUBE_HALF, "can": CAN_HALF, "ball": 0.022, "bottle": 0.035}
 
 # Fixtures.
 PLATE_RADIUS, PLATE_HALF = 0.06, 0.004
@@ -91,7 +91,7 @@ def _object_xml(slot: str) -> str:
 
 
 def _distractor_xml(name: str) -> str:
-    geom = ('type="sphere" size="0.022"' if name == "ball" else 'type="cylinder" size="0.018 0.045"')
+    geom = ('type="sphere" size="0.022"' if name == "ball" else 'type="cylinder" size="0.018 0.035"')
     return (f'<body name="{name}" pos="0 0 -0.5"><freejoint name="{name}"/>'
             f'<geom name="{name}" {geom} class="object"/></body>')
 
@@ -184,7 +184,7 @@ def build_scene_xml(layout: SceneLayout, variant: bool, image_size: int) -> str:
     <default class="object"><geom density="600" friction="1 0.01 0.001" condim="4"/></default>
     <default class="fixture"><geom material="fixture"/></default>
     <default class="drawer"><geom material="drawer" density="300"/></default>
-    <default class="finger"><geom type="box" size="{fx} {fy} {fz}" friction="1.5 0.02 0.002" condim="4" material="finger"/></default>
+    <default class="finger"><geom type="box" size="{fx} {fy} {fz}" friction="1.5 0.1 0.002" condim="4" material="finger"/></default>
   </default>
   <asset>
     <texture name="tex_grid" type="2d" builtin="checker" rgb1="1 1 1" rgb2="0.78 0.78 0.78" width="64" height="64"/>

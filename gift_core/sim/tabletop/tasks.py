@@ -90,6 +90,13 @@ def sample_task(family: Family, colors: dict[str, str], rng: np.random.Generator
     return task
 
 
+def well_posed(task: TaskInstance, positions: dict[str, np.ndarray]) -> bool:
+    """False for layouts where the task starts (nearly) done: move_near's objects already close."""
+    if task.family == "move_near":
+        return np.linalg.norm(positions[task.target] - positions[task.reference]) > NEAR_DISTANCE + 0.06
+    return True
+
+
 # ---- success, from simulator state ----
 
 LIFT_HEIGHT = 0.05
