@@ -1,9 +1,9 @@
-"""Meta-World (PyPI `metaworld` 3.x) behind the benchmark contract: the MT10 tasks, scripted experts.
+"""Meta-World (PyPI `metaworld` 3.x) behind the benchmark contract: ten MT10-style tasks, scripted experts.
 
-Look: the `corner2` camera moved closer to the table as in lerobot's integration, rendered by our own
-`mujoco.Renderer` at `image_size` px with shadows and multisampling off (speed), then flipped on both
-axes (that camera renders upside down). Gymnasium's MujocoRenderer is not used: it never makes its GL
-context current, so an env built after another was closed renders black frames.
+Look: the `corner2` camera moved closer to the table as in lerobot's integration, rendered by our
+own `mujoco.Renderer` at `image_size` px with shadows, reflections and multisampling off (speed), then
+flipped on both axes (that camera renders upside down). Gymnasium's MujocoRenderer is not used: it
+never makes its GL context current, so an env built after another was closed renders black frames.
 
 Seeding: `reset(seed=s)` seeds the env's own generator, which draws the task variation (object and
 goal positions, `_last_rand_vec`), so the same seed gives byte-identical frames and states.
@@ -30,12 +30,13 @@ from gift_core.sim.base import ACTION_DIM, SETTINGS, ExpertPolicy
 
 # task -> (instruction, scripted expert class in metaworld.policies). The instructions are lerobot
 # 0.4.4's TASK_DESCRIPTIONS (lerobot/envs/metaworld_config.json). The tasks are Meta-World's MT10 with
-# peg-insert-side-v3 swapped for plate-slide-v3: that expert failed 3 of 30 seeded episodes.
+# two swaps whose experts failed on 10% of seeded episodes: peg-insert-side-v3 (3/30) -> plate-slide-v3,
+# door-open-v3 (2/20) -> door-close-v3.
 TASKS: dict[str, tuple[str, str]] = {
     "reach-v3": ("Reach a goal position", "SawyerReachV3Policy"),
     "push-v3": ("Push the puck to a goal", "SawyerPushV3Policy"),
     "pick-place-v3": ("Pick and place a puck to a goal", "SawyerPickPlaceV3Policy"),
-    "door-open-v3": ("Open a door with a revolving joint", "SawyerDoorOpenV3Policy"),
+    "door-close-v3": ("Close a door with a revolving joint", "SawyerDoorCloseV3Policy"),
     "drawer-open-v3": ("Open a drawer", "SawyerDrawerOpenV3Policy"),
     "drawer-close-v3": ("Push and close a drawer", "SawyerDrawerCloseV3Policy"),
     "button-press-topdown-v3": ("Press a button from the top", "SawyerButtonPressTopdownV3Policy"),
@@ -82,6 +83,7 @@ class MetaWorldEnv(gym.Env):
 
         self._renderer = mujoco.Renderer(model, image_size, image_size)
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False   # no visible change, faster
         self.raw_obs: np.ndarray | None = None
         self._steps = 0
 
@@ -137,7 +139,8 @@ class MetaWorldEnv(gym.Env):
         self.raw_obs, reward, _, _, mw_info = self._env.step(mw_action)
         self._steps += 1
         success = bool(mw_info["success"])
-        return self._observation(), float(reward), success, self._steps >= self.max_episode_steps, self._info(success)
+        truncated = self._steps >= self.max_episode_steps and not success
+        return self._observation(), float(reward), success, truncated, self._info(success)
 
     def close(self) -> None:
         self._renderer.close()
@@ -145,7 +148,7 @@ class MetaWorldEnv(gym.Env):
 
 
 class MetaWorldBenchmark:
-    """The registry's `metaworld` entry: MT10 with lerobot's instructions and Meta-World's experts."""
+    """The registry's `metaworld` entry: ten tasks with lerobot's instructions and Meta-World's experts."""
 
     name = "metaworld"
     state_dim = STATE_DIM
