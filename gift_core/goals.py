@@ -16,17 +16,30 @@ import json
 import os
 import tempfile
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from PIL import Image
 from tqdm.auto import tqdm
 
-from gift_core.editor.sources import GoalRequest, GoalSource
 from gift_core.sim.base import EpisodeSpec
 from gift_core.sim.rollout import first_observation
 
+if TYPE_CHECKING:
+    from gift_core.editor.sources import GoalSource
+
 KEY_VERSION = 1
+
+
+@dataclass(frozen=True)
+class GoalRequest:
+    spec: EpisodeSpec
+    observation: np.ndarray            # uint8 (H, W, 3): the episode's first observation
+    instruction: str
+    seed: int                          # this item's own seed (derived from the run seed and the cache key)
+    gt_goal: np.ndarray | None = None  # known GT goal (held-out triples); else the expert is rolled out
 
 
 def observation_digest(observation: np.ndarray) -> str:
@@ -123,7 +136,7 @@ def episode_requests(specs: list[EpisodeSpec], image_size: int, progress: bool =
     return rows
 
 
-def generate_goals(episodes: list[tuple], source: GoalSource, seed: int, cache_dir: str | Path,
+def generate_goals(episodes: list[tuple], source: "GoalSource", seed: int, cache_dir: str | Path,
                    progress: bool = True, gt_goals: list[np.ndarray] | None = None) -> tuple[dict[str, str], dict]:
     """Fill the cache for every (spec, observation, instruction) episode; returns (spec.key -> cache key, stats).
 

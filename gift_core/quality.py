@@ -95,8 +95,7 @@ def measure_edit_quality(triples, sources: list, seed: int, grid_dir: str | Path
 
     `triples` is gift_core.editor.data.Triples, `sources` built GoalSources. Saves <grid_dir>/<source>.png.
     """
-    from gift_core.editor.sources import GoalRequest
-    from gift_core.goals import cache_key, item_seed
+    from gift_core.goals import GoalRequest, cache_key, item_seed
     from gift_core.sim.base import EpisodeSpec
 
     results = {}

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from gift_core.config import EditorParams
 from gift_core.editor.data import Triples
+from gift_core.goals import GoalCache
 
 COLOURS = {"red": (220, 30, 30), "green": (30, 200, 60), "blue": (40, 60, 220)}
 
@@ -42,3 +45,12 @@ def tiny_params(**editor) -> EditorParams:
     )
     values.update(editor)
     return EditorParams(**values)
+
+
+def write_many(args: tuple) -> int:
+    """One concurrent cache writer (a top-level function, so spawned processes can run it)."""
+    root, keys, value, start_at = args
+    cache = GoalCache(root)
+    image = np.full((64, 64, 3), value, np.uint8)
+    time.sleep(max(0.0, start_at - time.time()))  # all writers start together
+    return sum(cache.put(key, image, {"writer": value}) for key in keys)

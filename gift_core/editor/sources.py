@@ -23,21 +23,12 @@ from gift_core.config import EditorParams
 from gift_core.editor.io import file_sha256, folder_sha256
 from gift_core.editor.pipeline import LORA_WEIGHT_NAME, GoalEditor, load_pipeline
 from gift_core.editor.susie import SusieEditor
-from gift_core.sim.base import EpisodeSpec
+from gift_core.goals import GoalRequest
 from gift_core.sim.registry import get_benchmark
 from gift_core.sim.rollout import run_expert
 
 BLUR_RADIUS_FRACTION = 1 / 32   # Gaussian blur radius, as a fraction of the image side
 NOISE_STD = 40.0                # additive Gaussian noise on uint8 values
-
-
-@dataclass(frozen=True)
-class GoalRequest:
-    spec: EpisodeSpec
-    observation: np.ndarray            # uint8 (H, W, 3): the episode's first observation
-    instruction: str
-    seed: int                          # this item's own seed (derived from the run seed and the cache key)
-    gt_goal: np.ndarray | None = None  # known GT goal (held-out triples); else the expert is rolled out
 
 
 @dataclass(frozen=True)
