@@ -65,10 +65,9 @@ def step_latency(base, gift, images, states, instruction, goal, rounds: int) -> 
     return 1000 * statistics.median(times["base"]), 1000 * statistics.median(times["gift"])
 
 
-def _peak_rss_mb(family: str, goal: bool, state_dim: int) -> float:
+def _peak_rss_mb(family: str, goal: bool, images: np.ndarray, states: np.ndarray, instruction: str) -> float:
     torch.set_num_threads(1)
-    images, states, instruction, _ = demo_frames()
-    base, gift = policies(family, state_dim)
+    base, gift = policies(family, states.shape[1])
     policy = gift if goal else base
     policy.reset_episode(instruction, images[-1] if goal else None)
     for t in range(12):
@@ -76,9 +75,11 @@ def _peak_rss_mb(family: str, goal: bool, state_dim: int) -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def peak_memory(family: str, state_dim: int) -> tuple[float, float]:
+def peak_memory(family: str, images: np.ndarray, states: np.ndarray, instruction: str) -> tuple[float, float]:
+    """Max RSS (MB) of a fresh process running 12 rollout steps, base then GIFT."""
     with multiprocessing.get_context("spawn").Pool(1, maxtasksperchild=1) as pool:
-        return tuple(pool.apply(_peak_rss_mb, (family, goal, state_dim)) for goal in (False, True))
+        return tuple(pool.apply(_peak_rss_mb, (family, goal, images[:13], states[:13], instruction))
+                     for goal in (False, True))
 
 
 def train_step_seconds(gift, images, states, actions, instruction, steps: int) -> tuple[float, float, float]:
@@ -122,6 +123,7 @@ def main() -> None:
     parser.add_argument("--train-steps", type=int, default=2, help="timed training steps per kind and family")
     parser.add_argument("--out", type=Path, default=Path("bench/out/overhead.json"))
     args = parser.parse_args()
+    torch.set_num_threads(1)   # as every evaluation worker runs
 
     images, states, instruction, actions = demo_frames()
     encoders = count(image_encoder()) + count(text_encoder())
@@ -130,7 +132,7 @@ def main() -> None:
     for family in args.families:
         base, gift = policies(family, states.shape[1])
         base_ms, gift_ms = step_latency(base, gift, images, states, instruction, images[-1], args.rounds)
-        base_mb, gift_mb = peak_memory(family, states.shape[1])
+        base_mb, gift_mb = peak_memory(family, images, states, instruction)
         gift_s, full_s, encode_s = train_step_seconds(gift, images, states, actions, instruction, args.train_steps)
         rows.append({
             "family": family, "params_base": count(base) + encoders, "params_gift_extra": count(gift.injector),

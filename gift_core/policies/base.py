@@ -42,8 +42,8 @@ class PolicyConfig:
     type: ClassVar[str] = ""
     state_dim: int = 8
     action_dim: int = 7
-    dim: int = 128
-    depth: int = 3
+    dim: int = 64                 # trunk width; small so an epoch on cached features takes seconds on a CPU
+    depth: int = 2
     heads: int = 4
     chunk_size: int = 4           # actions predicted per inference
     n_action_steps: int = 4       # of those, executed open-loop before the next inference
