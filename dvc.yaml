@@ -1,53 +1,62 @@
 # The experiment matrix. Every command is `python -m tasks.cli run-stage NAME ...`; the stage bodies
 # live in tasks/<module>.py (see tasks/cli.py STAGES) over the library in gift_core/.
+# Per benchmark (params `benchmarks`): demos -> split -> frozen features -> base policies -> fine-tunes.
+# Shared: the goal editor (trained on every benchmark's triples) and the goal cache.
 vars:
   - params.yaml
 
 stages:
   make_dataset:
-    cmd: python -m tasks.cli run-stage make_dataset
-    deps:
-      - gift_core/sim
-      - gift_core/data
-      - tasks/make_dataset.py
-    params:
-      - dataset
-    outs:
-      - data/datasets/${dataset.benchmark}
-    metrics:
-      - metrics/make_dataset/${dataset.benchmark}.json: {cache: false}
+    foreach: ${benchmarks}
+    do:
+      cmd: python -m tasks.cli run-stage make_dataset --benchmark ${key}
+      deps:
+        - gift_core/sim
+        - gift_core/data
+        - tasks/make_dataset.py
+      params:
+        - dataset
+        - benchmarks.${key}
+      outs:
+        - data/datasets/${key}
+      metrics:
+        - metrics/make_dataset/${key}.json: {cache: false}
 
   split:
-    cmd: python -m tasks.cli run-stage split
-    deps:
-      - data/datasets/${dataset.benchmark}
-      - gift_core/data/split.py
-      - tasks/split.py
-    params:
-      - dataset.seed
-      - dataset.train_fraction
-    outs:
-      - data/split/${dataset.benchmark}
-    metrics:
-      - metrics/split/${dataset.benchmark}.json: {cache: false}
+    foreach: ${benchmarks}
+    do:
+      cmd: python -m tasks.cli run-stage split --benchmark ${key}
+      deps:
+        - data/datasets/${key}
+        - gift_core/data/split.py
+        - tasks/split.py
+      params:
+        - dataset.seed
+        - dataset.train_fraction
+      outs:
+        - data/split/${key}
+      metrics:
+        - metrics/split/${key}.json: {cache: false}
 
   features:
-    cmd: python -m tasks.cli run-stage features
-    deps:
-      - data/datasets/${dataset.benchmark}
-      - data/split/${dataset.benchmark}
-      - gift_core/encoders.py
-      - gift_core/features.py
-      - tasks/features.py
-    params:
-      - encoders
-    outs:
-      - data/features/${dataset.benchmark}
+    foreach: ${benchmarks}
+    do:
+      cmd: python -m tasks.cli run-stage features --benchmark ${key}
+      deps:
+        - data/datasets/${key}
+        - data/split/${key}
+        - gift_core/encoders.py
+        - gift_core/features.py
+        - tasks/features.py
+      params:
+        - encoders
+      outs:
+        - data/features/${key}
 
   editor_pretrain:
     cmd: python -m tasks.cli run-stage editor_pretrain
     deps:
-      - data/split/${dataset.benchmark}
+      - data/split
       - gift_core/editor
       - tasks/editor.py
     params:
@@ -63,12 +72,13 @@ stages:
   editor_lora:
     cmd: python -m tasks.cli run-stage editor_lora
     deps:
-      - data/split/${dataset.benchmark}
+      - data/split
       - models/editor/base
       - gift_core/editor
       - tasks/editor.py
     params:
       - editor
+      - seed
     outs:
       - models/editor/lora
     metrics:
@@ -77,13 +87,13 @@ stages:
   editor_susie:
     cmd: python -m tasks.cli run-stage editor_susie
     deps:
-      - data/split/${dataset.benchmark}
+      - data/split
       - models/editor/base
       - gift_core/editor
       - tasks/editor.py
     params:
       - editor.resolution
-      - editor.lora
+      - editor.susie
       - seed
     outs:
       - models/editor/susie
@@ -104,11 +114,11 @@ stages:
       params:
         - editor
         - goals
+        - benchmarks
         - evaluate.benchmarks
         - evaluate.settings
         - evaluate.trials_per_task
         - evaluate.seed_offset
-        - dataset.task_families
         - dataset.image_size
       outs:
         - goals/index/${item}-${goals.seed}.json
@@ -130,11 +140,11 @@ stages:
       params:
         - editor
         - goals
+        - benchmarks
         - evaluate.benchmarks
         - evaluate.settings
         - evaluate.trials_per_task
         - evaluate.seed_offset
-        - dataset.task_families
         - dataset.image_size
       outs:
         - goals/index/${evaluate.goal_source}-${item}.json
@@ -146,7 +156,7 @@ stages:
   edit_quality:
     cmd: python -m tasks.cli run-stage edit_quality
     deps:
-      - data/split/${dataset.benchmark}
+      - data/split/${ablations.benchmark}
       - models/editor/lora
       - models/editor/susie
       - gift_core/quality.py
@@ -160,67 +170,73 @@ stages:
       - metrics/edit_quality/quality.json: {cache: false}
 
   pretrain:
-    foreach: ${backbones}
-    do:
-      cmd: python -m tasks.cli run-stage pretrain --backbone ${item}
-      deps:
-        - data/features/${dataset.benchmark}
-        - data/split/${dataset.benchmark}
-        - gift_core/policies
-        - gift_core/train.py
-        - tasks/policy.py
-      params:
-        - pretrain
-        - seed
-      outs:
-        - models/policies/${item}-base
-      metrics:
-        - metrics/pretrain/${item}.json: {cache: false}
-      plots:
-        - metrics/pretrain/${item}-loss.csv: {cache: false, x: step, y: loss}
+    matrix:
+      backbone: ${backbones}
+      benchmark: ${evaluate.benchmarks}
+    cmd: python -m tasks.cli run-stage pretrain --backbone ${item.backbone} --benchmark ${item.benchmark}
+    deps:
+      - data/features/${item.benchmark}
+      - data/split/${item.benchmark}
+      - gift_core/policies
+      - gift_core/train.py
+      - tasks/policy.py
+    params:
+      - pretrain
+      - seed
+    outs:
+      - models/policies/${item.benchmark}/${item.backbone}-base
+    metrics:
+      - metrics/pretrain/${item.benchmark}-${item.backbone}.json: {cache: false}
+    plots:
+      - metrics/pretrain/${item.benchmark}-${item.backbone}-loss.csv: {cache: false, x: step, y: loss}
 
   finetune:
     matrix:
       backbone: ${backbones}
       variant: ${finetune.variants}
-    cmd: python -m tasks.cli run-stage finetune --backbone ${item.backbone} --variant ${item.variant}
+      benchmark: ${evaluate.benchmarks}
+    cmd: >-
+      python -m tasks.cli run-stage finetune --backbone ${item.backbone} --variant ${item.variant}
+      --benchmark ${item.benchmark}
     deps:
-      - models/policies/${item.backbone}-base
-      - data/features/${dataset.benchmark}
-      - data/split/${dataset.benchmark}
+      - models/policies/${item.benchmark}/${item.backbone}-base
+      - data/features/${item.benchmark}
+      - data/split/${item.benchmark}
       - gift_core/injection.py
       - gift_core/policies
       - gift_core/train.py
       - tasks/policy.py
     params:
       - finetune
-      - variants
+      - variants.${item.variant}
       - seed
     outs:
-      - models/policies/${item.backbone}-${item.variant}
+      - models/policies/${item.benchmark}/${item.backbone}-${item.variant}
     metrics:
-      - metrics/finetune/${item.backbone}-${item.variant}.json: {cache: false}
+      - metrics/finetune/${item.benchmark}-${item.backbone}-${item.variant}.json: {cache: false}
 
   finetune_ablation:
     foreach: ${ablations.variants}
     do:
-      cmd: python -m tasks.cli run-stage finetune --backbone ${ablations.backbone} --variant ${item}
+      cmd: >-
+        python -m tasks.cli run-stage finetune --backbone ${ablations.backbone} --variant ${item}
+        --benchmark ${ablations.benchmark}
       deps:
-        - models/policies/${ablations.backbone}-base
-        - data/features/${dataset.benchmark}
-        - data/split/${dataset.benchmark}
+        - models/policies/${ablations.benchmark}/${ablations.backbone}-base
+        - data/features/${ablations.benchmark}
+        - data/split/${ablations.benchmark}
         - gift_core/injection.py
         - gift_core/policies
         - gift_core/train.py
         - tasks/policy.py
       params:
         - finetune
-        - variants
+        - variants.${item}
         - seed
       outs:
-        - models/policies/${ablations.backbone}-${item}
+        - models/policies/${ablations.benchmark}/${ablations.backbone}-${item}
       metrics:
-        - metrics/finetune/${ablations.backbone}-${item}.json: {cache: false}
+        - metrics/finetune/${ablations.benchmark}-${ablations.backbone}-${item}.json: {cache: false}
 
   # main results: every backbone x policy x benchmark x setting, goals from evaluate.goal_source
   evaluate:
@@ -234,7 +250,7 @@ stages:
       --benchmark ${item.benchmark} --setting ${item.setting}
       --source ${evaluate.goal_source} --seed ${goals.seed}
     deps:
-      - models/policies/${item.backbone}-${item.policy}
+      - models/policies/${item.benchmark}/${item.backbone}-${item.policy}
       - goals/index/${evaluate.goal_source}-${goals.seed}.json
       - gift_core/evaluate.py
       - gift_core/sim
@@ -242,21 +258,21 @@ stages:
     params:
       - evaluate.trials_per_task
       - evaluate.seed_offset
-      - dataset.task_families
+      - benchmarks.${item.benchmark}.task_families
       - dataset.image_size
     metrics:
       - metrics/evaluate/${item.backbone}-${item.policy}-${item.benchmark}-${item.setting}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
 
-  # injection and modality ablations: the extra variants on one backbone and setting
+  # injection and modality ablations: the extra variants on one backbone, benchmark and setting
   evaluate_ablation:
     foreach: ${ablations.variants}
     do:
       cmd: >-
         python -m tasks.cli run-stage evaluate --backbone ${ablations.backbone} --variant ${item}
-        --benchmark ${dataset.benchmark} --setting ${ablations.setting}
+        --benchmark ${ablations.benchmark} --setting ${ablations.setting}
         --source ${evaluate.goal_source} --seed ${goals.seed}
       deps:
-        - models/policies/${ablations.backbone}-${item}
+        - models/policies/${ablations.benchmark}/${ablations.backbone}-${item}
         - goals/index/${evaluate.goal_source}-${goals.seed}.json
         - gift_core/evaluate.py
         - gift_core/sim
@@ -264,10 +280,10 @@ stages:
       params:
         - evaluate.trials_per_task
         - evaluate.seed_offset
-        - dataset.task_families
+        - benchmarks.${ablations.benchmark}.task_families
         - dataset.image_size
       metrics:
-        - metrics/evaluate/${ablations.backbone}-${item}-${dataset.benchmark}-${ablations.setting}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
+        - metrics/evaluate/${ablations.backbone}-${item}-${ablations.benchmark}-${ablations.setting}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
 
   # goal-quality ablation: the GIFT policy fed goals from other sources
   evaluate_goal_source:
@@ -275,9 +291,9 @@ stages:
     do:
       cmd: >-
         python -m tasks.cli run-stage evaluate --backbone ${ablations.backbone} --variant gift
-        --benchmark ${dataset.benchmark} --setting ${ablations.setting} --source ${item} --seed ${goals.seed}
+        --benchmark ${ablations.benchmark} --setting ${ablations.setting} --source ${item} --seed ${goals.seed}
       deps:
-        - models/policies/${ablations.backbone}-gift
+        - models/policies/${ablations.benchmark}/${ablations.backbone}-gift
         - goals/index/${item}-${goals.seed}.json
         - gift_core/evaluate.py
         - gift_core/sim
@@ -285,10 +301,10 @@ stages:
       params:
         - evaluate.trials_per_task
         - evaluate.seed_offset
-        - dataset.task_families
+        - benchmarks.${ablations.benchmark}.task_families
         - dataset.image_size
       metrics:
-        - metrics/evaluate/${ablations.backbone}-gift-${dataset.benchmark}-${ablations.setting}-${item}-${goals.seed}.json: {cache: false}
+        - metrics/evaluate/${ablations.backbone}-gift-${ablations.benchmark}-${ablations.setting}-${item}-${goals.seed}.json: {cache: false}
 
   # editing-seed robustness: the GIFT policy with goals generated at other seeds
   evaluate_seed:
@@ -296,10 +312,10 @@ stages:
     do:
       cmd: >-
         python -m tasks.cli run-stage evaluate --backbone ${ablations.backbone} --variant gift
-        --benchmark ${dataset.benchmark} --setting ${ablations.setting}
+        --benchmark ${ablations.benchmark} --setting ${ablations.setting}
         --source ${evaluate.goal_source} --seed ${item}
       deps:
-        - models/policies/${ablations.backbone}-gift
+        - models/policies/${ablations.benchmark}/${ablations.backbone}-gift
         - goals/index/${evaluate.goal_source}-${item}.json
         - gift_core/evaluate.py
         - gift_core/sim
@@ -307,10 +323,10 @@ stages:
       params:
         - evaluate.trials_per_task
         - evaluate.seed_offset
-        - dataset.task_families
+        - benchmarks.${ablations.benchmark}.task_families
         - dataset.image_size
       metrics:
-        - metrics/evaluate/${ablations.backbone}-gift-${dataset.benchmark}-${ablations.setting}-${evaluate.goal_source}-${item}.json: {cache: false}
+        - metrics/evaluate/${ablations.backbone}-gift-${ablations.benchmark}-${ablations.setting}-${evaluate.goal_source}-${item}.json: {cache: false}
 
   report:
     cmd: python -m tasks.cli run-stage report
@@ -323,10 +339,13 @@ stages:
       - tasks/report.py
     params:
       - backbones
+      - benchmarks
       - evaluate
       - ablations
       - goals
     outs:
-      - reports/tables: {cache: false}
+      - reports/tables:
+          cache: false
     plots:
-      - reports/figures: {cache: false}
+      - reports/figures:
+          cache: false

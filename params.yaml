@@ -5,11 +5,18 @@
 profile: embedded
 seed: 0
 
-dataset:
-  benchmark: tabletop
-  task_families: [pick, move_near, drawer, put_in_drawer, stack, put_on, put_in_basket]
-  setting: visual_matching
-  episodes_per_task: 30
+# Every benchmark of the matrix: its own demos, split, features and policies. The editor trains on
+# the triples of all of them (a mixed set, as in the paper's appendix A.2).
+benchmarks:
+  tabletop:
+    task_families: [pick, move_near, drawer, put_in_drawer, stack, put_on, put_in_basket]
+    episodes_per_task: 30
+  metaworld:
+    task_families: [reach-v3, button-press-topdown-v3, drawer-open-v3, push-v3]
+    episodes_per_task: 12
+
+dataset:                     # shared by every benchmark's demonstrations
+  setting: visual_matching   # demos are recorded in the canonical look
   image_size: 128
   wrist_camera: false
   seed: 0
@@ -85,7 +92,7 @@ goals:
   degraded: blur_noise                           # blur_noise | other_task
 
 evaluate:
-  benchmarks: [tabletop]
+  benchmarks: [tabletop, metaworld]
   settings: [visual_matching, variant_aggregation]
   trials_per_task: 12
   seed_offset: 100000
@@ -95,6 +102,7 @@ evaluate:
 
 # Ablations run on one backbone and setting, as in the paper; base / gift / ours come from the main results.
 ablations:
+  benchmark: tabletop
   backbone: mini-cogact
   setting: visual_matching
   variants: [no_contrast, film, cross_attn, no_language]   # extra fine-tunes (injection and modality tables)

@@ -28,14 +28,20 @@ class Section(BaseModel):
 
 
 class DatasetParams(Section):
-    benchmark: str = "tabletop"
-    task_families: list[str] = Field(min_length=1)
+    """Shared by every benchmark's demonstrations."""
+
     setting: Literal["visual_matching", "variant_aggregation"] = "visual_matching"
-    episodes_per_task: int = Field(ge=2)
     image_size: int = Field(ge=32, le=512)
     wrist_camera: bool = False
     seed: int = Field(ge=0)
     train_fraction: float = Field(gt=0.0, lt=1.0)
+
+
+class BenchmarkParams(Section):
+    """One benchmark of the matrix: the task families it records demos of and evaluates."""
+
+    task_families: list[str] = Field(min_length=1)
+    episodes_per_task: int = Field(ge=2)
 
 
 class EncoderParams(Section):
@@ -137,6 +143,7 @@ class EvaluateParams(Section):
 
 
 class AblationParams(Section):
+    benchmark: str = "tabletop"
     backbone: str
     setting: Literal["visual_matching", "variant_aggregation"] = "visual_matching"
     variants: list[str]
@@ -157,6 +164,7 @@ class Params(Section):
     profile: str
     seed: int = Field(ge=0)
     dataset: DatasetParams
+    benchmarks: dict[str, BenchmarkParams] = Field(min_length=1)
     encoders: EncoderParams
     backbones: list[str] = Field(min_length=1)
     pretrain: TrainParams
@@ -171,6 +179,16 @@ class Params(Section):
 
     @model_validator(mode="after")
     def _cross_references(self) -> "Params":
+        from gift_core.sim.registry import BENCHMARKS  # names only; no simulator is imported
+
+        unknown = [b for b in self.benchmarks if b not in BENCHMARKS]
+        if unknown:
+            raise ValueError(f"benchmarks: unknown benchmark(s) {unknown}; valid: {sorted(BENCHMARKS)}")
+        for key, names in (("evaluate.benchmarks", self.evaluate.benchmarks),
+                           ("ablations.benchmark", [self.ablations.benchmark])):
+            missing = [b for b in names if b not in self.benchmarks]
+            if missing:
+                raise ValueError(f"{key}: {missing} not defined under benchmarks ({sorted(self.benchmarks)})")
         policies = {"base", *self.variants}
         for key, names, known in (
             ("finetune.variants", self.finetune.variants, self.variants),
@@ -193,6 +211,12 @@ class Params(Section):
         """Stable hash of the validated params (tagged on every MLflow run)."""
         blob = json.dumps(self.model_dump(mode="json"), sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def benchmark_spec(params: Params, benchmark: str) -> BenchmarkParams:
+    if benchmark not in params.benchmarks:
+        raise ValueError(f"benchmark {benchmark!r} is not defined under benchmarks ({sorted(params.benchmarks)})")
+    return params.benchmarks[benchmark]
 
 
 def deep_merge(base: dict, overlay: dict) -> dict:

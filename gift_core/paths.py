@@ -24,9 +24,9 @@ def features_dir(benchmark: str) -> Path:
     return DATA / "features" / benchmark
 
 
-def policy_dir(backbone: str, variant: str) -> Path:
-    """variant "base" is the pretrained policy; the others are fine-tunes of it."""
-    return MODELS / "policies" / f"{backbone}-{variant}"
+def policy_dir(benchmark: str, backbone: str, variant: str) -> Path:
+    """Policies are trained per benchmark; variant "base" is the pretrained one, the others fine-tune it."""
+    return MODELS / "policies" / benchmark / f"{backbone}-{variant}"
 
 
 def editor_base_dir() -> Path:

@@ -162,7 +162,7 @@ def overhead(runs: dict, finetunes: dict[str, dict], goal_stats: dict, backbones
     for backbone in backbones:
         base = _find(runs, backbone, "base", benchmark, setting, source, seed)
         gift = _find(runs, backbone, "gift", benchmark, setting, source, seed)
-        tune = finetunes.get(f"{backbone}-gift", {})
+        tune = finetunes.get(f"{benchmark}-{backbone}-gift", {})
         if not (base and gift):
             rows.append([backbone] + ["n/a"] * (len(header) - 1))
             continue

@@ -1,8 +1,13 @@
-# Overlay on params.yaml: evaluate on one LIBERO suite (libero_goal, the registry's default) with few
-# trials. Needs the optional extra: scripts/install_libero.sh VENV. LIBERO is evaluation-only: it has
-# no scripted expert, so the dataset stays the embedded one and the goal sources that replay an expert
-# (gt, degraded) and the ablations that use them are off. LIBERO offers only the visual_matching look.
+# Overlay on params.yaml: LIBERO's libero_goal suite (the registry's default) in the matrix, few trials.
+# Needs the optional extra: scripts/install_libero.sh VENV. LIBERO ships no scripted expert and its
+# demonstrations are a hub dataset, so here make_dataset@libero stops with that reason; with the
+# LIBERO demos converted to LeRobot format under data/datasets/libero the rest of the graph runs.
+# LIBERO offers only the visual_matching look.
 profile: libero-smoke
+benchmarks:
+  libero:
+    task_families: [open_the_middle_drawer_of_the_cabinet]
+    episodes_per_task: 2
 goals:
   sources: [ours]
   extra_seeds: []

@@ -2,7 +2,9 @@
 profile: paper
 dataset:
   image_size: 224
-  episodes_per_task: 1000
+benchmarks:
+  tabletop: {episodes_per_task: 1000}
+  metaworld: {episodes_per_task: 100}
 pretrain: {epochs: 1, batch_size: 256, lr: 1.0e-5}     # public checkpoints stand here at paper scale
 finetune: {epochs: 1, batch_size: 256, lr: 1.0e-5, schedule: constant}
 editor:

@@ -1,8 +1,8 @@
 # Overlay on params.yaml: the whole graph in a few minutes (the test suite's profile).
 profile: smoke
-dataset:
-  task_families: [pick, drawer]
-  episodes_per_task: 6
+benchmarks:
+  tabletop: {task_families: [pick, drawer], episodes_per_task: 6}
+  metaworld: {task_families: [reach-v3], episodes_per_task: 3}
 pretrain: {epochs: 3, batch_size: 32}
 finetune: {batch_size: 16}
 backbones: [mini-cogact]
@@ -12,6 +12,7 @@ editor:
   turbo_steps: 2
   pretrain: {vae_steps: 20, transformer_steps: 20, batch_size: 4}
   lora: {epochs: 1, batch_size: 2, grad_accum: 1}
+  susie: {train_steps: 20, batch_size: 4}
 goals:
   sources: [gt, ours]
   extra_seeds: [22]

@@ -86,7 +86,9 @@ def info(params_file: Optional[str] = typer.Option(None, "--params"), profile: O
     typer.echo(f"python {sys.version.split()[0]}  torch {torch.__version__}  mujoco {mujoco.__version__}  "
                f"MUJOCO_GL={os.environ.get('MUJOCO_GL', '(unset)')}")
     typer.echo(f"backbones: {', '.join(params.backbones)}")
-    typer.echo(f"benchmarks: {', '.join(params.evaluate.benchmarks)}  settings: {', '.join(params.evaluate.settings)}")
+    for name, bench in params.benchmarks.items():
+        typer.echo(f"benchmark {name}: {len(bench.task_families)} task families x {bench.episodes_per_task} demos")
+    typer.echo(f"evaluated on: {', '.join(params.evaluate.benchmarks)}  settings: {', '.join(params.evaluate.settings)}")
     typer.echo(f"tracking: {params.tracking.uri}")
     typer.echo(f"stages: {', '.join(STAGES)}")
 

@@ -5,11 +5,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 from prefect import task
 
 from gift_core import paths
 from gift_core.config import Params
-from gift_core.editor.data import load_triples
+from gift_core.editor.data import Triples, load_triples
 from gift_core.editor.lora import train_editor_lora
 from gift_core.editor.pretrain import train_editor_base
 from gift_core.editor.susie import train_susie
@@ -21,8 +22,13 @@ def editor_base(params: Params) -> str:
     return str(paths.editor_base_dir()) if params.editor.base == "embedded" else params.editor.base
 
 
-def _train_triples(params: Params):
-    return load_triples(paths.split_dir(params.dataset.benchmark), "train")
+def _train_triples(params: Params) -> Triples:
+    """The train triples of every benchmark: one mixed editor training set, as in the paper."""
+    parts = [load_triples(paths.split_dir(b), "train") for b in params.benchmarks]
+    return Triples(first=np.concatenate([p.first for p in parts]), last=np.concatenate([p.last for p in parts]),
+                   instructions=[i for p in parts for i in p.instructions], tasks=[t for p in parts for t in p.tasks],
+                   episode_indices=[i for p in parts for i in p.episode_indices],
+                   seeds=[s for p in parts for s in p.seeds])
 
 
 @task(name="editor_pretrain")

@@ -14,7 +14,7 @@ from prefect.cache_policies import NO_CACHE
 
 from gift_core import evaluate as rollouts
 from gift_core import paths
-from gift_core.config import Params
+from gift_core.config import Params, benchmark_spec
 from gift_core.goals import load_goals
 from tasks.runners import task_runner
 from tasks.tracking import stage_run, write_metrics
@@ -32,15 +32,6 @@ def shard(items: list, count: int) -> list[list]:
 
 def evaluation_name(backbone: str, variant: str, benchmark: str, setting: str, source: str, seed: int) -> str:
     return f"{backbone}-{variant}-{benchmark}-{setting}-{source}-{seed}"
-
-
-def benchmark_tasks(params: Params, benchmark: str) -> list[str]:
-    """The embedded benchmark evaluates the dataset's families; another benchmark evaluates all its tasks."""
-    if benchmark == params.dataset.benchmark:
-        return params.dataset.task_families
-    from gift_core.sim.registry import get_benchmark
-
-    return get_benchmark(benchmark).task_names()
 
 
 def run_rollouts(params: Params, policy_dir: str, specs: list, goals: dict | None) -> dict:
@@ -67,7 +58,7 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, settin
         raise ValueError(f"unknown policy variant {variant!r}; valid: ['base', *{sorted(params.variants)}]")
     uses_goal = variant != "base" and params.variants[variant].goal
     name = evaluation_name(backbone, variant, benchmark, setting, source, seed)
-    tasks = benchmark_tasks(params, benchmark)
+    tasks = benchmark_spec(params, benchmark).task_families
     specs = rollouts.eval_specs(benchmark, tasks, [setting], params.evaluate.trials_per_task,
                                 params.evaluate.seed_offset)
     tags = {"backbone": backbone, "variant": variant, "benchmark": benchmark, "setting": setting,
@@ -79,7 +70,7 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, settin
             goals = load_goals(paths.goal_index_path(source, seed), paths.goal_cache_dir() / f"{source}-{seed}")
             goals = {s.key: goals[s.key] for s in specs}
         started = time.perf_counter()
-        summary = run_rollouts(params, str(paths.policy_dir(backbone, variant)), specs, goals)
+        summary = run_rollouts(params, str(paths.policy_dir(benchmark, backbone, variant)), specs, goals)
         wall = time.perf_counter() - started
         per_task = summary["per_task"][setting]
         metrics = {

@@ -5,23 +5,23 @@ from __future__ import annotations
 from prefect import task
 
 from gift_core import paths
-from gift_core.config import Params
+from gift_core.config import Params, benchmark_spec
 from gift_core.data.dataset import load_episodes
 from gift_core.data.split import read_manifest
 from gift_core.features import build_features
 from tasks.tracking import stage_run
 
 
-def train_episodes(params: Params):
+def train_episodes(benchmark: str):
     """The train split's episodes, in manifest order (the order the feature cache follows)."""
-    benchmark = params.dataset.benchmark
     manifest = read_manifest(paths.split_dir(benchmark))
     return load_episodes(paths.dataset_dir(benchmark), manifest["train"])
 
 
 @task(name="features")
-def features(params: Params) -> dict:
-    with stage_run(params, "features", f"features-{params.dataset.benchmark}"):
-        episodes = train_episodes(params)
-        cache = build_features(episodes, paths.features_dir(params.dataset.benchmark))
+def features(params: Params, benchmark: str) -> dict:
+    benchmark_spec(params, benchmark)
+    with stage_run(params, "features", f"features-{benchmark}", tags={"benchmark": benchmark}):
+        episodes = train_episodes(benchmark)
+        cache = build_features(episodes, paths.features_dir(benchmark))
         return {"episodes": len(cache), "frames": int(cache.episode_lengths.sum())}

@@ -20,7 +20,7 @@ from gift_core.evaluate import eval_specs
 from gift_core.goals import episode_requests, generate_goals, save_goal_index
 from gift_core.quality import measure_edit_quality
 from tasks.editor import editor_base
-from tasks.evaluate import benchmark_tasks, shard
+from tasks.evaluate import shard
 from tasks.runners import task_runner
 from tasks.tracking import stage_run, write_metrics
 
@@ -35,7 +35,7 @@ def source_context(params: Params) -> SourceContext:
 def evaluation_specs(params: Params) -> list:
     """Every episode any evaluate stage will run: all benchmarks, settings, tasks and trials."""
     return [spec for benchmark in params.evaluate.benchmarks
-            for spec in eval_specs(benchmark, benchmark_tasks(params, benchmark), params.evaluate.settings,
+            for spec in eval_specs(benchmark, params.benchmarks[benchmark].task_families, params.evaluate.settings,
                                    params.evaluate.trials_per_task, params.evaluate.seed_offset)]
 
 
@@ -81,10 +81,10 @@ def goals(params: Params, source: str, seed: int) -> dict:
 def edit_quality(params: Params) -> dict:
     grid_dir = paths.REPORTS / "goal_grids"
     with stage_run(params, "edit_quality", "edit_quality"):
-        triples = load_triples(paths.split_dir(params.dataset.benchmark), "eval")
+        triples = load_triples(paths.split_dir(params.ablations.benchmark), "eval")
         context = source_context(params)
         sources = [build_source(name, context) for name in params.goals.sources]
-        results = measure_edit_quality(triples, sources, params.goals.seed, grid_dir, params.dataset.benchmark)
+        results = measure_edit_quality(triples, sources, params.goals.seed, grid_dir, params.ablations.benchmark)
         write_metrics(paths.metrics_path("edit_quality", "quality"), results)
         mlflow.log_artifacts(str(grid_dir), "goal_grids")
         return results

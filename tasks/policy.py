@@ -8,7 +8,7 @@ import mlflow
 from prefect import task
 
 from gift_core import paths, train
-from gift_core.config import Params
+from gift_core.config import Params, benchmark_spec
 from gift_core.features import load_features
 from gift_core.policies import load_policy
 from tasks.features import train_episodes
@@ -30,42 +30,44 @@ def _log_losses(losses: list[float]) -> None:
 
 
 @task(name="pretrain")
-def pretrain(params: Params, backbone: str) -> dict:
-    benchmark = params.dataset.benchmark
-    with stage_run(params, "pretrain", f"pretrain-{backbone}", tags={"backbone": backbone},
+def pretrain(params: Params, backbone: str, benchmark: str) -> dict:
+    benchmark_spec(params, benchmark)
+    with stage_run(params, "pretrain", f"pretrain-{backbone}-{benchmark}",
+                   tags={"backbone": backbone, "benchmark": benchmark},
                    log_params={"pretrain": params.pretrain.model_dump()}):
-        episodes = train_episodes(params)
+        episodes = train_episodes(benchmark)
+        out = paths.policy_dir(benchmark, backbone, "base")
         result = train.pretrain(backbone, episodes, load_features(paths.features_dir(benchmark)), params.pretrain,
-                                paths.policy_dir(backbone, "base"), seed=params.seed)
+                                out, seed=params.seed)
         _log_losses(result.losses)
-        _write_loss_curve(paths.METRICS / "pretrain" / f"{backbone}-loss.csv", result.losses)
-        policy = load_policy(paths.policy_dir(backbone, "base"))
+        _write_loss_curve(paths.METRICS / "pretrain" / f"{benchmark}-{backbone}-loss.csv", result.losses)
+        policy = load_policy(out)
         metrics = {"steps": result.steps, "final_loss": result.losses[-1] if result.losses else None,
                    "seconds": result.seconds, "params": sum(p.numel() for p in policy.parameters())}
-        write_metrics(paths.metrics_path("pretrain", backbone), metrics)
+        write_metrics(paths.metrics_path("pretrain", f"{benchmark}-{backbone}"), metrics)
         return metrics
 
 
 @task(name="finetune")
-def finetune(params: Params, backbone: str, variant: str) -> dict:
+def finetune(params: Params, backbone: str, variant: str, benchmark: str) -> dict:
     if variant not in params.variants:
         raise ValueError(f"unknown variant {variant!r}; defined: {sorted(params.variants)}")
-    benchmark = params.dataset.benchmark
+    benchmark_spec(params, benchmark)
     spec = params.variants[variant]
-    with stage_run(params, "finetune", f"finetune-{backbone}-{variant}",
-                   tags={"backbone": backbone, "variant": variant},
+    with stage_run(params, "finetune", f"finetune-{backbone}-{variant}-{benchmark}",
+                   tags={"backbone": backbone, "variant": variant, "benchmark": benchmark},
                    log_params={"finetune": params.finetune.model_dump(), "variant": spec.model_dump()}):
-        episodes = train_episodes(params)
-        base_dir = paths.policy_dir(backbone, "base")
+        episodes = train_episodes(benchmark)
+        base_dir, out = paths.policy_dir(benchmark, backbone, "base"), paths.policy_dir(benchmark, backbone, variant)
         result = train.finetune(base_dir, spec, episodes, load_features(paths.features_dir(benchmark)),
-                                params.finetune, paths.policy_dir(backbone, variant), seed=params.seed)
+                                params.finetune, out, seed=params.seed)
         _log_losses(result.losses)
-        base, tuned = load_policy(base_dir), load_policy(paths.policy_dir(backbone, variant))
+        base, tuned = load_policy(base_dir), load_policy(out)
         params_base = sum(p.numel() for p in base.parameters())
         params_total = sum(p.numel() for p in tuned.parameters())
         trainable = sum(p.numel() for group in tuned.gift_parameter_groups().values() for p in group)
         metrics = {"steps": result.steps, "final_loss": result.losses[-1] if result.losses else None,
                    "seconds": result.seconds, "params_base": params_base, "params_extra": params_total - params_base,
                    "params_trainable": trainable}
-        write_metrics(paths.metrics_path("finetune", f"{backbone}-{variant}"), metrics)
+        write_metrics(paths.metrics_path("finetune", f"{benchmark}-{backbone}-{variant}"), metrics)
         return metrics

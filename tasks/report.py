@@ -22,30 +22,24 @@ def _read_dir(directory: Path) -> dict[str, dict]:
 
 def build_tables(params: Params) -> list[report.Table]:
     runs = report.load_evaluations(paths.METRICS / "evaluate")
-    tasks, seed, source = params.dataset.task_families, params.goals.seed, params.evaluate.goal_source
-    ab = params.ablations
-    bench = params.dataset.benchmark
+    seed, source, ab = params.goals.seed, params.evaluate.goal_source, params.ablations
+    tasks = params.benchmarks[ab.benchmark].task_families
     tables = [report.main_results(runs, params.backbones, params.evaluate.policies, b, params.evaluate.settings,
-                                  _tasks_of(runs, b, tasks), source, seed) for b in params.evaluate.benchmarks]
+                                  params.benchmarks[b].task_families, source, seed)
+              for b in params.evaluate.benchmarks]
     tables += [
-        report.injection_ablation(runs, ab.backbone, bench, ab.setting, tasks, source, seed),
-        report.modality_ablation(runs, ab.backbone, bench, ab.setting, tasks, source, seed),
-        report.goal_quality(runs, ab.backbone, bench, ab.setting, tasks, seed),
-        report.seed_robustness(runs, ab.backbone, bench, ab.setting, tasks, source,
+        report.injection_ablation(runs, ab.backbone, ab.benchmark, ab.setting, tasks, source, seed),
+        report.modality_ablation(runs, ab.backbone, ab.benchmark, ab.setting, tasks, source, seed),
+        report.goal_quality(runs, ab.backbone, ab.benchmark, ab.setting, tasks, seed),
+        report.seed_robustness(runs, ab.backbone, ab.benchmark, ab.setting, tasks, source,
                                [seed, *params.goals.extra_seeds]),
         report.overhead(runs, _read_dir(paths.METRICS / "finetune"), _read_dir(paths.METRICS / "goals"),
-                        params.backbones, bench, params.evaluate.settings[0], source, seed),
+                        params.backbones, ab.benchmark, params.evaluate.settings[0], source, seed),
     ]
     quality = paths.METRICS / "edit_quality" / "quality.json"
     if quality.exists():
         tables.append(report.edit_quality_table(json.loads(quality.read_text())))
     return tables
-
-
-def _tasks_of(runs: dict, benchmark: str, default: list[str]) -> list[str]:
-    """A benchmark's task columns: the dataset's families for the embedded one, else what was evaluated."""
-    found = [t for key, m in runs.items() if key[2] == benchmark for t in m["success"]]
-    return default if not found or set(found) <= set(default) else list(dict.fromkeys(found))
 
 
 @task(name="report")
