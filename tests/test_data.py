@@ -9,7 +9,8 @@ import pytest
 from gift_core.data.dataset import DatasetError, load_episodes, write_dataset
 from gift_core.data.episodes import Episode
 from gift_core.data.record import record_demos
-from gift_core.data.split import read_manifest, read_triples, split_episodes, write_split
+from gift_core.data.split import read_manifest, split_episodes, write_split
+from gift_core.editor.data import load_triples
 from gift_core.sim.registry import get_benchmark
 
 
@@ -80,14 +81,13 @@ def test_split_writes_triples(tmp_path):
     episodes = _synthetic(["pick"] * 4 + ["stack"] * 3)
     manifest = write_split(episodes, list(range(7)), tmp_path / "split", dataset="x", train_fraction=0.7, seed=0)
     assert read_manifest(tmp_path / "split") == manifest
-    rows = read_triples(tmp_path / "split", "eval")
-    assert [r["episode_index"] for r in rows] == manifest["eval"]
-    from PIL import Image
-    for row in rows:
-        episode = episodes[row["episode_index"]]
-        np.testing.assert_array_equal(np.asarray(Image.open(row["first"])), episode.first_image)
-        np.testing.assert_array_equal(np.asarray(Image.open(row["last"])), episode.goal_image)
-        assert row["instruction"] == episode.instruction
+    triples = load_triples(tmp_path / "split", "eval")
+    assert triples.episode_indices == manifest["eval"]
+    for i, index in enumerate(triples.episode_indices):
+        episode = episodes[index]
+        np.testing.assert_array_equal(triples.first[i], episode.first_image)
+        np.testing.assert_array_equal(triples.last[i], episode.goal_image)
+        assert (triples.instructions[i], triples.seeds[i]) == (episode.instruction, episode.seed)
 
 
 def test_split_rejects_family_with_one_episode():

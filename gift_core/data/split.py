@@ -62,17 +62,3 @@ def read_manifest(split_dir: Path) -> dict:
     if not path.exists():
         raise FileNotFoundError(f"split manifest missing: {path} (run the split stage)")
     return json.loads(path.read_text())
-
-
-def read_triples(split_dir: Path, part: str) -> list[dict]:
-    """Rows of triples_{part}.jsonl with `first`/`last` resolved to absolute paths."""
-    if part not in ("train", "eval"):
-        raise ValueError(f"unknown split part {part!r}; valid: ['train', 'eval']")
-    path = Path(split_dir) / TRIPLES.format(part=part)
-    if not path.exists():
-        raise FileNotFoundError(f"triples missing: {path} (run the split stage)")
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    for row in rows:
-        row["first"] = str(Path(split_dir) / row["first"])
-        row["last"] = str(Path(split_dir) / row["last"])
-    return rows
