@@ -176,12 +176,28 @@ def test_expert_episodes_through_run_expert():
         assert (episode.wrist_images is not None) == (family == "stack")
 
 
+def expert_success_rate(family: str, setting: str, seeds: range) -> tuple[float, int]:
+    """Success rate and longest episode of the expert; physics only (the expert reads state, not pixels)."""
+    bench, env = get_benchmark("tabletop"), TabletopEnv(family, setting)
+    try:
+        successes, longest = 0, 0
+        for seed in seeds:
+            obs, _ = env.reset(seed=seed)
+            expert = bench.expert(env)
+            for step in range(1, env.max_episode_steps + 1):
+                if env.simulate(expert(obs)):
+                    successes += 1
+                    break
+            longest = max(longest, step)
+        return successes / len(seeds), longest
+    finally:
+        env.close()
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("setting", SETTINGS)
 def test_experts_succeed_95_percent_on_every_family(setting):
-    seeds = range(100, 120)
     for family in FAMILIES:
-        episodes = [run_expert(EpisodeSpec("tabletop", family, setting, seed), image_size=64) for seed in seeds]
-        rate = np.mean([e.success for e in episodes])
+        rate, longest = expert_success_rate(family, setting, range(100, 120))
         assert rate >= 0.95, f"{family}/{setting}: expert success {rate:.2f}"
-        assert max(len(e) for e in episodes) <= 100, family
+        assert longest <= 100, f"{family}/{setting}: an expert episode took {longest} steps"

@@ -241,8 +241,8 @@ class TabletopEnv(gym.Env):
             else:
                 self._set_free_joint(name, (*xy, self.rest_height(name)), quat_from_rpy(np.array([0.0, 0.0, yaw])))
         parked = [d for d in scene.DISTRACTORS if self.variant and d not in distractors]
-        for i, name in enumerate(parked):
-            self._set_free_joint(name, (0.2 * i - 0.1, 0.0, -0.7), (1, 0, 0, 0))   # under the table
+        for i, name in enumerate(parked):   # out of view, on the table plane beyond its visible edge
+            self._set_free_joint(name, (1.0 + 0.2 * i, 0.0, self.rest_height(name)), (1, 0, 0, 0))
         if layout.cabinet:
             for side in scene.DRAWER_X:
                 closing = self.task.direction == "close"

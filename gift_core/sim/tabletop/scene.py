@@ -91,7 +91,7 @@ def _object_xml(slot: str) -> str:
 
 
 def _distractor_xml(name: str) -> str:
-    geom = ('type="sphere" size="0.022"' if name == "ball" else 'type="cylinder" size="0.018 0.035"')
+    geom = ('type="sphere" size="0.022" condim="6"' if name == "ball" else 'type="cylinder" size="0.018 0.035"')
     return (f'<body name="{name}" pos="0 0 -0.5"><freejoint name="{name}"/>'
             f'<geom name="{name}" {geom} class="object"/></body>')
 
@@ -209,8 +209,9 @@ def build_scene_xml(layout: SceneLayout, variant: bool, image_size: int) -> str:
   <worldbody>
     <light name="key" pos="0.25 -0.35 1.3" dir="-0.2 0.3 -1" cutoff="60" diffuse="0.6 0.6 0.6" specular="0.1 0.1 0.1" castshadow="true"/>
     <camera name="front" pos="{_fmt(CAMERA_POS)}" xyaxes="{cam}" fovy="{CAMERA_FOVY}"/>
-    <geom name="floor" type="plane" size="2 2 0.1" pos="0 0 -0.75" rgba="0.4 0.4 0.42 1"/>
-    <geom name="table" type="box" size="0.5 0.42 0.025" pos="0 0 -0.025" material="table_plain"/>
+    <geom name="floor" type="plane" size="2 2 0.1" pos="0 0 -0.75" rgba="0.4 0.4 0.42 1" contype="0" conaffinity="0"/>
+    <geom name="table" type="plane" size="0.5 0.42 0.01" material="table_plain"/>
+    <geom name="table_edge" type="box" size="0.5 0.42 0.025" pos="0 0 -0.0255" rgba="0.35 0.27 0.2 1" contype="0" conaffinity="0"/>
     <geom name="wall" type="box" size="1.5 0.01 0.8" pos="0 0.46 0.0" material="wall_plain" contype="0" conaffinity="0"/>
     <body name="mocap" mocap="true" pos="0 0 0.2"/>
     <body name="hand" pos="0 0 0.2" gravcomp="1">
