@@ -9,7 +9,7 @@ from safetensors.torch import load_file
 
 from gift_core.editor.embedded import build_embedded_pipeline, tiny_transformer
 from gift_core.editor.lora import lora_config, train_editor_lora
-from gift_core.editor.pipeline import LORA_WEIGHT_NAME, GoalEditor, latent_image_ids, load_pipeline, predict_velocity
+from gift_core.editor.pipeline import LORA_WEIGHT_NAME, GoalEditor, load_pipeline, predict_velocity
 from gift_core.editor.pretrain import train_editor_base
 from gift_core.editor.susie import SusieEditor, train_susie
 from editor_helpers import synthetic_triples, tiny_params
