@@ -1,9 +1,11 @@
 """Tabletop benchmark: contract, determinism, settings, action scaling, success semantics, experts."""
 
 import dataclasses
+import warnings
 
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env
 
 from gift_core.sim.base import SETTINGS, EpisodeSpec
 from gift_core.sim.registry import get_benchmark, make_env
@@ -42,6 +44,16 @@ def test_benchmark_contract():
         assert set(info) >= {"instruction", "task", "success"} and info["task"] == "stack"
         obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
         assert env.observation_space.contains(obs) and (reward, terminated, truncated) == (0.0, False, False)
+    finally:
+        env.close()
+
+
+def test_passes_gymnasium_env_checker():
+    env = TabletopEnv("put_in_drawer", "variant_aggregation")
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*render modes.*")   # needs gymnasium.make
+            check_env(env)
     finally:
         env.close()
 

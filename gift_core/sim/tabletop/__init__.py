@@ -4,7 +4,8 @@ Scene: a table (top at z = 0) seen by a fixed oblique third-person camera ("fron
 front and above) and, optionally, a wrist camera. A parallel gripper (a free body welded to a
 mocap target, two slide fingers) works over a 0.45 x 0.45 m area holding 4 cm cubes and 6 cm
 cans in red / green / blue / yellow, a plate, a towel, a basket and a two-drawer cabinet; each
-family's scene holds only what it needs. Simple geoms only (boxes, cylinders, capsules).
+family's scene holds only what it needs. Simple geoms only (boxes, cylinders, capsules, planes),
+one light without shadows, no multisampling, no reflections: a rendered step costs a few ms.
 
 Families: pick, move_near, drawer (open or close, left or right), put_in_drawer, stack,
 put_on (plate or towel), put_in_basket. Instructions name objects by colour and shape, and

@@ -21,6 +21,8 @@ STATE_DIM = 7                # grip xyz, hand roll/pitch/yaw, finger opening
 WORKSPACE_LOW = np.array([-0.32, -0.32, scene.FINGERTIP_BELOW_GRIP + 0.001])
 WORKSPACE_HIGH = np.array([0.32, 0.32, 0.3])
 RPY_LIMIT = np.array([0.35, 0.35, np.pi / 2])
+STATE_LOW = (-0.5, -0.5, -0.1, -np.pi, -np.pi, -np.pi, 0.0)
+STATE_HIGH = (0.5, 0.5, 0.5, np.pi, np.pi, np.pi, 0.08)
 LEASH = 0.04                 # the mocap target never runs further than this ahead of the hand
 
 FOOTPRINT = {"cube": 0.029, "can": scene.CAN_RADIUS, "plate": scene.PLATE_RADIUS, "towel": 0.092,
@@ -90,7 +92,8 @@ class TabletopEnv(gym.Env):
         self._hand_body = self.model.body("hand").id
 
         image = gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
-        spaces = {"image": image, "state": gym.spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float32)}
+        state = gym.spaces.Box(np.array(STATE_LOW, np.float32), np.array(STATE_HIGH, np.float32))
+        spaces = {"image": image, "state": state}
         if wrist_camera:
             spaces["wrist_image"] = image
         self.observation_space = gym.spaces.Dict(spaces)

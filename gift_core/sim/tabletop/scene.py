@@ -207,7 +207,7 @@ def build_scene_xml(layout: SceneLayout, variant: bool, image_size: int) -> str:
     <material name="hand" rgba="0.55 0.56 0.6 1"/>
   </asset>
   <worldbody>
-    <light name="key" pos="0.25 -0.35 1.3" dir="-0.2 0.3 -1" cutoff="60" diffuse="0.6 0.6 0.6" specular="0.1 0.1 0.1" castshadow="true"/>
+    <light name="key" pos="0.25 -0.35 1.3" dir="-0.2 0.3 -1" cutoff="60" diffuse="0.6 0.6 0.6" specular="0.1 0.1 0.1" castshadow="false"/>
     <camera name="front" pos="{_fmt(CAMERA_POS)}" xyaxes="{cam}" fovy="{CAMERA_FOVY}"/>
     <geom name="floor" type="plane" size="2 2 0.1" pos="0 0 -0.75" rgba="0.4 0.4 0.42 1" contype="0" conaffinity="0"/>
     <geom name="table" type="plane" size="0.5 0.42 0.01" material="table_plain"/>
