@@ -93,6 +93,7 @@ stages:
       - tasks/editor.py
     params:
       - editor.resolution
+      - editor.steps
       - editor.susie
       - seed
     outs:
@@ -115,10 +116,9 @@ stages:
         - editor
         - goals
         - benchmarks
-        - evaluate.benchmarks
-        - evaluate.settings
-        - evaluate.trials_per_task
-        - evaluate.seed_offset
+        - evaluate
+        - ablations.benchmark
+        - ablations.setting
         - dataset.image_size
       outs:
         - goals/index/${item}-${goals.seed}.json
@@ -130,7 +130,7 @@ stages:
   goals_seed:
     foreach: ${goals.extra_seeds}
     do:
-      cmd: python -m tasks.cli run-stage goals --source ${evaluate.goal_source} --seed ${item}
+      cmd: python -m tasks.cli run-stage goals --source ${goals.seed_source} --seed ${item}
       deps:
         - models/editor/lora
         - gift_core/editor
@@ -141,17 +141,16 @@ stages:
         - editor
         - goals
         - benchmarks
-        - evaluate.benchmarks
-        - evaluate.settings
-        - evaluate.trials_per_task
-        - evaluate.seed_offset
+        - evaluate
+        - ablations.benchmark
+        - ablations.setting
         - dataset.image_size
       outs:
-        - goals/index/${evaluate.goal_source}-${item}.json
-        - goals/cache/${evaluate.goal_source}-${item}:
+        - goals/index/${goals.seed_source}-${item}.json
+        - goals/cache/${goals.seed_source}-${item}:
             persist: true
       metrics:
-        - metrics/goals/${evaluate.goal_source}-${item}.json: {cache: false}
+        - metrics/goals/${goals.seed_source}-${item}.json: {cache: false}
 
   edit_quality:
     cmd: python -m tasks.cli run-stage edit_quality
@@ -313,10 +312,10 @@ stages:
       cmd: >-
         python -m tasks.cli run-stage evaluate --backbone ${ablations.backbone} --variant gift
         --benchmark ${ablations.benchmark} --setting ${ablations.setting}
-        --source ${evaluate.goal_source} --seed ${item}
+        --source ${goals.seed_source} --seed ${item}
       deps:
         - models/policies/${ablations.benchmark}/${ablations.backbone}-gift
-        - goals/index/${evaluate.goal_source}-${item}.json
+        - goals/index/${goals.seed_source}-${item}.json
         - gift_core/evaluate.py
         - gift_core/sim
         - tasks/evaluate.py
@@ -326,7 +325,7 @@ stages:
         - benchmarks.${ablations.benchmark}.task_families
         - dataset.image_size
       metrics:
-        - metrics/evaluate/${ablations.backbone}-gift-${ablations.benchmark}-${ablations.setting}-${evaluate.goal_source}-${item}.json: {cache: false}
+        - metrics/evaluate/${ablations.backbone}-gift-${ablations.benchmark}-${ablations.setting}-${goals.seed_source}-${item}.json: {cache: false}
 
   report:
     cmd: python -m tasks.cli run-stage report

@@ -62,8 +62,8 @@ editor:
   gradient_checkpointing: false
   cpu_offload: false
   pretrain:
-    vae_steps: 300
-    transformer_steps: 800
+    vae_steps: 250
+    transformer_steps: 600
     batch_size: 16
     lr: 1.0e-3
   lora:
@@ -77,7 +77,7 @@ editor:
     text_dropout: 0.1
     image_dropout: 0.1
   susie:                     # IP2P-style editor trained on the same triples (the "susie" goal source)
-    train_steps: 800
+    train_steps: 400
     batch_size: 16
     lr: 1.0e-3
     text_dropout: 0.05       # InstructPix2Pix's conditioning dropout
@@ -88,7 +88,8 @@ editor:
 goals:
   seed: 42
   sources: [gt, ours, turbo, susie, degraded]   # each generated at goals.seed
-  extra_seeds: [22, 62]                          # `ours` again, for the editing-seed robustness table
+  seed_source: ours                              # the editor whose seed robustness is measured
+  extra_seeds: [22, 62]                          # seed_source again at these seeds
   degraded: blur_noise                           # blur_noise | other_task
 
 evaluate:
@@ -98,7 +99,9 @@ evaluate:
   seed_offset: 100000
   workers: 2
   policies: [base, gift, baseline]   # main results per backbone; base = the pretrained policy
-  goal_source: ours                  # goals for the main results (at goals.seed)
+  # Goals for the main results (at goals.seed). The embedded editor is a tiny stand-in, so the main table
+  # isolates the injector with GT goals; the goal-quality table shows the editor's goals (profiles/paper: ours).
+  goal_source: gt
 
 # Ablations run on one backbone and setting, as in the paper; base / gift / ours come from the main results.
 ablations:
@@ -106,7 +109,7 @@ ablations:
   backbone: mini-cogact
   setting: visual_matching
   variants: [no_contrast, film, cross_attn, no_language]   # extra fine-tunes (injection and modality tables)
-  goal_sources: [degraded, susie, turbo, gt]               # the gift policy with other goals (goal-quality table)
+  goal_sources: [degraded, susie, turbo, ours]             # the gift policy with other goals (goal-quality table)
 
 tracking:
   uri: sqlite:///mlflow/mlflow.db

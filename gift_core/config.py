@@ -128,6 +128,7 @@ GoalSource = Literal["gt", "ours", "turbo", "susie", "degraded"]
 class GoalParams(Section):
     seed: int = Field(ge=0)
     sources: list[GoalSource] = Field(min_length=1)
+    seed_source: GoalSource = "ours"
     extra_seeds: list[int] = []
     degraded: Literal["blur_noise", "other_task"] = "blur_noise"
 
@@ -198,7 +199,10 @@ class Params(Section):
             unknown = [n for n in names if n not in known]
             if unknown:
                 raise ValueError(f"{key}: unknown variant(s) {unknown}; defined: {sorted(known)}")
-        missing = [s for s in [self.evaluate.goal_source, *self.ablations.goal_sources] if s not in self.goals.sources]
+        used = [self.evaluate.goal_source, *self.ablations.goal_sources]
+        if self.goals.extra_seeds:
+            used.append(self.goals.seed_source)
+        missing = [s for s in used if s not in self.goals.sources]
         if missing:
             raise ValueError(f"goals.sources: {missing} are evaluated but not generated")
         if self.ablations.backbone not in self.backbones:
@@ -219,10 +223,17 @@ def benchmark_spec(params: Params, benchmark: str) -> BenchmarkParams:
     return params.benchmarks[benchmark]
 
 
+# A profile's value for these keys replaces the base's mapping instead of merging into it,
+# so a profile can drop a benchmark as well as add one.
+REPLACED_BY_PROFILES = frozenset({"benchmarks"})
+
+
 def deep_merge(base: dict, overlay: dict) -> dict:
     merged = copy.deepcopy(base)
     for key, value in overlay.items():
-        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+        if key in REPLACED_BY_PROFILES:
+            merged[key] = copy.deepcopy(value)
+        elif isinstance(value, dict) and isinstance(merged.get(key), dict):
             merged[key] = deep_merge(merged[key], value)
         else:
             merged[key] = copy.deepcopy(value)

@@ -4,7 +4,7 @@
 # LIBERO demos converted to LeRobot format under data/datasets/libero the rest of the graph runs.
 # LIBERO offers only the visual_matching look.
 profile: libero-smoke
-benchmarks:
+benchmarks:                     # replaces the default's
   libero:
     task_families: [open_the_middle_drawer_of_the_cabinet]
     episodes_per_task: 2
@@ -18,5 +18,6 @@ evaluate:
   workers: 1
   goal_source: ours
 ablations:
+  benchmark: libero
   variants: []
   goal_sources: []

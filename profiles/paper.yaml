@@ -3,8 +3,9 @@ profile: paper
 dataset:
   image_size: 224
 benchmarks:
-  tabletop: {episodes_per_task: 1000}
-  metaworld: {episodes_per_task: 100}
+  tabletop:
+    task_families: [pick, move_near, drawer, put_in_drawer, stack, put_on, put_in_basket]
+    episodes_per_task: 1000
 pretrain: {epochs: 1, batch_size: 256, lr: 1.0e-5}     # public checkpoints stand here at paper scale
 finetune: {epochs: 1, batch_size: 256, lr: 1.0e-5, schedule: constant}
 editor:
@@ -20,5 +21,7 @@ editor:
   lora: {rank: 32, alpha: 32, init: gaussian, epochs: 3, batch_size: 6, grad_accum: 6, lr: 1.0e-4,
          text_dropout: 0.1, image_dropout: 0.1}
 evaluate:
+  benchmarks: [tabletop]
+  goal_source: ours
   trials_per_task: 24
   workers: 8

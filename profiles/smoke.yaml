@@ -1,8 +1,7 @@
 # Overlay on params.yaml: the whole graph in a few minutes (the test suite's profile).
 profile: smoke
-benchmarks:
+benchmarks:                     # replaces the default's (tabletop only: Meta-World has tests of its own)
   tabletop: {task_families: [pick, drawer], episodes_per_task: 6}
-  metaworld: {task_families: [reach-v3], episodes_per_task: 3}
 pretrain: {epochs: 3, batch_size: 32}
 finetune: {batch_size: 16}
 backbones: [mini-cogact]
@@ -17,10 +16,11 @@ goals:
   sources: [gt, ours]
   extra_seeds: [22]
 evaluate:
+  benchmarks: [tabletop]
   settings: [visual_matching]
   trials_per_task: 2
   workers: 1
 ablations:
   backbone: mini-cogact
   variants: [film]
-  goal_sources: [gt]
+  goal_sources: [ours]

@@ -49,6 +49,14 @@ def stage_function(name: str):
     return getattr(task, "fn", task)  # the Prefect task's plain body: DVC runs it with no Prefect API
 
 
+def _limit_threads() -> None:
+    """One torch thread per process by default ($GIFT_TORCH_THREADS): rollouts already run one process per
+    core, and on a shared machine two threads per process ran the editor tens of times slower."""
+    import torch
+
+    torch.set_num_threads(int(os.environ.get("GIFT_TORCH_THREADS", "1")))
+
+
 @app.command("run-stage")
 def run_stage(
     name: str = typer.Argument(..., help=f"one of: {', '.join(STAGES)}"),
@@ -64,6 +72,7 @@ def run_stage(
     """Run one pipeline stage (dvc.yaml's commands call this)."""
     function = stage_function(name)
     params = _load(params_file, profile)
+    _limit_threads()
     options = {k: v for k, v in dict(backbone=backbone, variant=variant, benchmark=benchmark, setting=setting,
                                      source=source, seed=seed).items() if v is not None}
     try:

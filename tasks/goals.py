@@ -32,10 +32,14 @@ def source_context(params: Params) -> SourceContext:
                          susie_dir=paths.editor_susie_dir(), degraded=params.goals.degraded)
 
 
-def evaluation_specs(params: Params) -> list:
-    """Every episode any evaluate stage will run: all benchmarks, settings, tasks and trials."""
-    return [spec for benchmark in params.evaluate.benchmarks
-            for spec in eval_specs(benchmark, params.benchmarks[benchmark].task_families, params.evaluate.settings,
+def evaluation_specs(params: Params, source: str, seed: int) -> list:
+    """The episodes whose goals an evaluate stage will read: every benchmark and setting for the main
+    results' goals, the ablation benchmark and setting alone for the ablations' other sources and seeds."""
+    main = source == params.evaluate.goal_source and seed == params.goals.seed
+    benchmarks = params.evaluate.benchmarks if main else [params.ablations.benchmark]
+    settings = params.evaluate.settings if main else [params.ablations.setting]
+    return [spec for benchmark in benchmarks
+            for spec in eval_specs(benchmark, params.benchmarks[benchmark].task_families, settings,
                                    params.evaluate.trials_per_task, params.evaluate.seed_offset)]
 
 
@@ -55,7 +59,7 @@ def goals(params: Params, source: str, seed: int) -> dict:
     # Editors run in this process's threads (torch releases the GIL); the expert-based ones are cheap.
     workers = params.evaluate.workers if source in EDITOR_SOURCES else 1
     with stage_run(params, "goals", f"goals-{name}", tags={"source": source, "goal_seed": str(seed)}):
-        episodes = episode_requests(evaluation_specs(params), params.dataset.image_size)
+        episodes = episode_requests(evaluation_specs(params, source, seed), params.dataset.image_size)
         shards = shard(episodes, workers)
 
         @flow(name="generate-goals", task_runner=task_runner(params.orchestration.task_runner, workers))

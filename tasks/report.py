@@ -31,7 +31,7 @@ def build_tables(params: Params) -> list[report.Table]:
         report.injection_ablation(runs, ab.backbone, ab.benchmark, ab.setting, tasks, source, seed),
         report.modality_ablation(runs, ab.backbone, ab.benchmark, ab.setting, tasks, source, seed),
         report.goal_quality(runs, ab.backbone, ab.benchmark, ab.setting, tasks, seed),
-        report.seed_robustness(runs, ab.backbone, ab.benchmark, ab.setting, tasks, source,
+        report.seed_robustness(runs, ab.backbone, ab.benchmark, ab.setting, tasks, params.goals.seed_source,
                                [seed, *params.goals.extra_seeds]),
         report.overhead(runs, _read_dir(paths.METRICS / "finetune"), _read_dir(paths.METRICS / "goals"),
                         params.backbones, ab.benchmark, params.evaluate.settings[0], source, seed),

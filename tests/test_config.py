@@ -50,3 +50,16 @@ def test_unknown_variant_reference_is_named():
 def test_unknown_profile_lists_known(tmp_path):
     with pytest.raises(ConfigError, match="known profiles"):
         load_params(ROOT / "params.yaml", "nope")
+
+
+def test_profiles_replace_the_benchmarks_mapping():
+    smoke = load_params(ROOT / "params.yaml", "smoke")
+    assert list(smoke.benchmarks) == ["tabletop"]
+    assert smoke.editor.lora.rank == 32  # other sections still merge key by key
+
+
+def test_benchmark_names_are_checked():
+    raw = deep_merge(RAW, {"benchmarks": {"tabletop": RAW["benchmarks"]["tabletop"], "simpler": {
+        "task_families": ["x"], "episodes_per_task": 2}}})
+    with pytest.raises(ConfigError, match=r"benchmarks: unknown benchmark\(s\) \['simpler'\]"):
+        validate_params(raw)
