@@ -220,7 +220,7 @@ def build_scene_xml(layout: SceneLayout, variant: bool, image_size: int) -> str:
       <site name="grip" size="0.004" rgba="1 0 0 0"/>
       <geom name="palm" type="box" size="0.05 0.018 0.012" pos="0 0 0.072" material="hand"/>
       <geom name="stalk" type="cylinder" size="0.016 0.05" pos="0 0 0.134" material="hand"/>
-      <camera name="wrist" pos="0 -0.09 0.12" xyaxes="1 0 0 0 0.6 0.8" fovy="70"/>
+      <camera name="wrist" pos="0 -0.05 0.055" xyaxes="1 0 0 0 0.9 0.45" fovy="75"/>
       <body name="finger_l" gravcomp="1">
         <joint name="finger_l" type="slide" axis="-1 0 0" range="0 {FINGER_OPEN}" damping="3"/>
         <geom name="finger_l" class="finger" pos="{-fx} 0 {fz - FINGERTIP_BELOW_GRIP}" mass="0.02"/>
