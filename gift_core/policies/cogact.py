@@ -1,7 +1,9 @@
 """mini-cogact: a diffusion action head on the cognition feature, predicting an action chunk (CogACT).
 
-The trunk's single cognition query token conditions a residual-MLP denoiser (CogACT uses a DiT); it is
-trained to predict the noise (DDPM objective) and sampled with diffusers' DDIMScheduler.
+The trunk's single cognition query token conditions a residual-MLP denoiser (CogACT uses a DiT), trained
+with the DDPM forward process and sampled with diffusers' DDIMScheduler. The denoiser predicts the clean
+chunk by default (`prediction_type="sample"`): with the few optimiser steps a CPU affords, epsilon
+prediction learned the unconditional action distribution and ignored the cognition feature.
 """
 
 from __future__ import annotations
@@ -26,6 +28,13 @@ class MiniCogACTConfig(PolicyConfig):
     head_depth: int = 3
     num_train_timesteps: int = 100
     num_inference_steps: int = 10
+    repeated_diffusion_steps: int = 4   # noise draws per sample and step (CogACT's trick: the trunk runs once)
+    prediction_type: str = "sample"     # or "epsilon" / "v_prediction", as diffusers' schedulers name them
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.prediction_type not in ("sample", "epsilon", "v_prediction"):
+            raise ValueError(f"unknown prediction_type {self.prediction_type!r}; valid: sample, epsilon, v_prediction")
 
 
 class ResidualBlock(nn.Module):
@@ -38,7 +47,7 @@ class ResidualBlock(nn.Module):
 
 
 class DiffusionHead(nn.Module):
-    """eps(x_t, t, cognition): flattened noisy chunk -> predicted noise."""
+    """Denoiser (x_t, t, cognition) -> the scheduler's prediction target (clean chunk, noise or velocity)."""
 
     def __init__(self, action_numel: int, cond_dim: int, dim: int, depth: int) -> None:
         super().__init__()
@@ -61,21 +70,29 @@ class MiniCogACT(MiniVLA):
     def build_action_head(self) -> nn.Module:
         c = self.config
         self.scheduler = DDIMScheduler(num_train_timesteps=c.num_train_timesteps, beta_schedule="squaredcos_cap_v2",
-                                       clip_sample=True, prediction_type="epsilon")
+                                       clip_sample=True, prediction_type=c.prediction_type)
         return DiffusionHead(c.chunk_size * c.action_dim, c.dim, c.head_dim, c.head_depth)
 
     def action_loss(self, context, actions, generator=None):
-        cognition = context[:, -1]
+        repeats = self.config.repeated_diffusion_steps
+        cognition = context[:, -1].repeat_interleave(repeats, 0)
+        actions = actions.repeat_interleave(repeats, 0)
         noise = torch.randn(actions.shape, generator=generator)
         t = torch.randint(0, self.config.num_train_timesteps, (len(actions),), generator=generator)
         noisy = self.scheduler.add_noise(actions, noise, t)
-        return F.mse_loss(self.action_head(noisy, t, cognition), noise)
+        if self.config.prediction_type == "epsilon":
+            target = noise
+        elif self.config.prediction_type == "sample":
+            target = actions
+        else:
+            target = self.scheduler.get_velocity(actions, noise, t)
+        return F.mse_loss(self.action_head(noisy, t, cognition), target)
 
     def sample_actions(self, context, generator=None):
         cognition = context[:, -1]
         x = torch.randn(len(context), self.config.chunk_size, self.config.action_dim, generator=generator)
         self.scheduler.set_timesteps(self.config.num_inference_steps)
         for t in self.scheduler.timesteps:
-            eps = self.action_head(x, t.expand(len(x)), cognition)
-            x = self.scheduler.step(eps, t, x).prev_sample
+            prediction = self.action_head(x, t.expand(len(x)), cognition)
+            x = self.scheduler.step(prediction, t, x).prev_sample
         return x
