@@ -237,17 +237,15 @@ stages:
       metrics:
         - metrics/finetune/${ablations.benchmark}-${ablations.backbone}-${item}.json: {cache: false}
 
-  # main results: every backbone x policy x benchmark x setting, goals from evaluate.goal_source
+  # main results: every backbone x policy x benchmark, in every setting, goals from evaluate.goal_source
   evaluate:
     matrix:
       backbone: ${backbones}
       policy: ${evaluate.policies}
       benchmark: ${evaluate.benchmarks}
-      setting: ${evaluate.settings}
     cmd: >-
       python -m tasks.cli run-stage evaluate --backbone ${item.backbone} --variant ${item.policy}
-      --benchmark ${item.benchmark} --setting ${item.setting}
-      --source ${evaluate.goal_source} --seed ${goals.seed}
+      --benchmark ${item.benchmark} --source ${evaluate.goal_source} --seed ${goals.seed}
     deps:
       - models/policies/${item.benchmark}/${item.backbone}-${item.policy}
       - goals/index/${evaluate.goal_source}-${goals.seed}.json
@@ -255,12 +253,13 @@ stages:
       - gift_core/sim
       - tasks/evaluate.py
     params:
+      - evaluate.settings
       - evaluate.trials_per_task
       - evaluate.seed_offset
       - benchmarks.${item.benchmark}.task_families
       - dataset.image_size
     metrics:
-      - metrics/evaluate/${item.backbone}-${item.policy}-${item.benchmark}-${item.setting}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
+      - metrics/evaluate/${item.backbone}-${item.policy}-${item.benchmark}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
 
   # injection and modality ablations: the extra variants on one backbone, benchmark and setting
   evaluate_ablation:
@@ -282,7 +281,7 @@ stages:
         - benchmarks.${ablations.benchmark}.task_families
         - dataset.image_size
       metrics:
-        - metrics/evaluate/${ablations.backbone}-${item}-${ablations.benchmark}-${ablations.setting}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
+        - metrics/evaluate/${ablations.backbone}-${item}-${ablations.benchmark}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
 
   # goal-quality ablation: the GIFT policy fed goals from other sources
   evaluate_goal_source:
@@ -303,7 +302,7 @@ stages:
         - benchmarks.${ablations.benchmark}.task_families
         - dataset.image_size
       metrics:
-        - metrics/evaluate/${ablations.backbone}-gift-${ablations.benchmark}-${ablations.setting}-${item}-${goals.seed}.json: {cache: false}
+        - metrics/evaluate/${ablations.backbone}-gift-${ablations.benchmark}-${item}-${goals.seed}.json: {cache: false}
 
   # editing-seed robustness: the GIFT policy with goals generated at other seeds
   evaluate_seed:
@@ -325,7 +324,7 @@ stages:
         - benchmarks.${ablations.benchmark}.task_families
         - dataset.image_size
       metrics:
-        - metrics/evaluate/${ablations.backbone}-gift-${ablations.benchmark}-${ablations.setting}-${goals.seed_source}-${item}.json: {cache: false}
+        - metrics/evaluate/${ablations.backbone}-gift-${ablations.benchmark}-${goals.seed_source}-${item}.json: {cache: false}
 
   report:
     cmd: python -m tasks.cli run-stage report

@@ -32,8 +32,8 @@ def dvc_repro(target: str) -> dict:
 
 def ablation_targets(params: Params, family: str) -> list[str]:
     """The DVC targets behind one ablation table; base / gift / ours columns come with the main results."""
-    backbone, setting, benchmark = params.ablations.backbone, params.ablations.setting, params.ablations.benchmark
-    main = [f"evaluate@{backbone}-{policy}-{benchmark}-{setting}" for policy in ("base", "gift")]
+    backbone, benchmark = params.ablations.backbone, params.ablations.benchmark
+    main = [f"evaluate@{backbone}-{policy}-{benchmark}" for policy in ("base", "gift")]
     families = {
         "injection": main + [f"evaluate_ablation@{v}" for v in params.ablations.variants if v != "no_language"],
         "modality": main + [f"evaluate_ablation@{v}" for v in params.ablations.variants if v == "no_language"],

@@ -199,6 +199,9 @@ class Params(Section):
             unknown = [n for n in names if n not in known]
             if unknown:
                 raise ValueError(f"{key}: unknown variant(s) {unknown}; defined: {sorted(known)}")
+        if self.evaluate.goal_source in self.ablations.goal_sources:
+            raise ValueError(f"ablations.goal_sources: {self.evaluate.goal_source!r} is already the main results' "
+                             "goal source (evaluate.goal_source); listing it again would evaluate it twice")
         used = [self.evaluate.goal_source, *self.ablations.goal_sources]
         if self.goals.extra_seeds:
             used.append(self.goals.seed_source)

@@ -1,8 +1,8 @@
 """Paper-layout tables and bar charts, built only from the metrics files the stages wrote.
 
-Evaluation metrics (metrics/evaluate/<backbone>-<policy>-<benchmark>-<setting>-<source>-<seed>.json) hold:
-backbone, policy, benchmark, setting, source, seed, trials_per_task, success {task: rate},
-success_mean, episode_length {task: mean}, mean_episode_length, step_latency_ms, episode_seconds.
+Evaluation metrics (metrics/evaluate/<backbone>-<policy>-<benchmark>-<source>-<seed>.json) hold backbone,
+policy, benchmark, source, seed, trials_per_task and, per setting: success {task: rate}, success_mean,
+episode_length {task: mean}, mean_episode_length, step_latency_ms, episode_seconds.
 """
 
 from __future__ import annotations
@@ -40,11 +40,12 @@ class Table:
 
 
 def load_evaluations(metrics_dir: Path) -> dict[tuple, dict]:
-    """(backbone, policy, benchmark, setting, source, seed) -> metrics."""
+    """(backbone, policy, benchmark, setting, source, seed) -> that setting's metrics."""
     runs = {}
     for path in sorted(Path(metrics_dir).glob("*.json")):
         m = json.loads(path.read_text())
-        runs[(m["backbone"], m["policy"], m["benchmark"], m["setting"], m["source"], int(m["seed"]))] = m
+        for setting, values in m["settings"].items():
+            runs[(m["backbone"], m["policy"], m["benchmark"], setting, m["source"], int(m["seed"]))] = values
     return runs
 
 

@@ -25,3 +25,5 @@ evaluate:
   goal_source: ours
   trials_per_task: 24
   workers: 8
+ablations:
+  goal_sources: [degraded, susie, turbo, gt]

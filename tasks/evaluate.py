@@ -1,4 +1,4 @@
-"""Stage evaluate@backbone-policy-benchmark-setting(-source-seed): closed-loop rollouts of one policy.
+"""Stage evaluate@backbone-policy-benchmark: closed-loop rollouts of one policy in every setting.
 
 The episodes fan out as mapped Prefect tasks (one shard per worker); each shard drives its own spawned
 rollout process, so the task runner (params orchestration.task_runner) only schedules. A Dask or Ray
@@ -30,8 +30,8 @@ def shard(items: list, count: int) -> list[list]:
     return [items[i::count] for i in range(count) if items[i::count]]
 
 
-def evaluation_name(backbone: str, variant: str, benchmark: str, setting: str, source: str, seed: int) -> str:
-    return f"{backbone}-{variant}-{benchmark}-{setting}-{source}-{seed}"
+def evaluation_name(backbone: str, variant: str, benchmark: str, source: str, seed: int) -> str:
+    return f"{backbone}-{variant}-{benchmark}-{source}-{seed}"
 
 
 def run_rollouts(params: Params, policy_dir: str, specs: list, goals: dict | None) -> dict:
@@ -46,22 +46,21 @@ def run_rollouts(params: Params, policy_dir: str, specs: list, goals: dict | Non
         return [f.result() for f in futures]
 
     records = [r for part in evaluate_rollouts() for r in part["records"]]
-    results = [rollouts.EpisodeResult(**r) for r in records]
-    results.sort(key=lambda r: (r.setting, r.task, r.seed))
-    return {**rollouts.summarize(results), "records": [r.__dict__ for r in results]}
+    return {"records": sorted(records, key=lambda r: (r["setting"], r["task"], r["seed"]))}
 
 
 @task(name="evaluate")
-def evaluate(params: Params, backbone: str, variant: str, benchmark: str, setting: str, source: str,
-             seed: int) -> dict:
+def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source: str, seed: int,
+             setting: str | None = None) -> dict:
+    """Roll out one policy on one benchmark, in `setting` or else every evaluate.settings."""
     if variant != "base" and variant not in params.variants:
         raise ValueError(f"unknown policy variant {variant!r}; valid: ['base', *{sorted(params.variants)}]")
     uses_goal = variant != "base" and params.variants[variant].goal
-    name = evaluation_name(backbone, variant, benchmark, setting, source, seed)
-    tasks = benchmark_spec(params, benchmark).task_families
-    specs = rollouts.eval_specs(benchmark, tasks, [setting], params.evaluate.trials_per_task,
-                                params.evaluate.seed_offset)
-    tags = {"backbone": backbone, "variant": variant, "benchmark": benchmark, "setting": setting,
+    settings = [setting] if setting else params.evaluate.settings
+    name = evaluation_name(backbone, variant, benchmark, source, seed)
+    specs = rollouts.eval_specs(benchmark, benchmark_spec(params, benchmark).task_families, settings,
+                                params.evaluate.trials_per_task, params.evaluate.seed_offset)
+    tags = {"backbone": backbone, "variant": variant, "benchmark": benchmark, "settings": ",".join(settings),
             "source": source if uses_goal else "none", "goal_seed": str(seed)}
     with stage_run(params, "evaluate", f"evaluate-{name}", tags=tags,
                    log_params={"trials_per_task": params.evaluate.trials_per_task}):
@@ -71,18 +70,26 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, settin
             goals = {s.key: goals[s.key] for s in specs}
         started = time.perf_counter()
         summary = run_rollouts(params, str(paths.policy_dir(benchmark, backbone, variant)), specs, goals)
-        wall = time.perf_counter() - started
-        per_task = summary["per_task"][setting]
         metrics = {
-            "backbone": backbone, "policy": variant, "benchmark": benchmark, "setting": setting,
-            "source": source, "seed": seed, "uses_goal": uses_goal,
-            "trials_per_task": params.evaluate.trials_per_task, "episodes": summary["episodes"],
-            "success": {t: v["success_rate"] for t, v in per_task.items()},
-            "episode_length": {t: v["mean_length"] for t, v in per_task.items()},
-            "success_mean": summary["per_setting"][setting]["success_rate"],
-            "mean_episode_length": summary["per_setting"][setting]["mean_length"],
-            "step_latency_ms": summary["step_latency_ms"], "reset_latency_ms": summary["reset_latency_ms"],
-            "episode_seconds": summary["episode_seconds"], "wall_seconds": wall,
+            "backbone": backbone, "policy": variant, "benchmark": benchmark, "source": source, "seed": seed,
+            "uses_goal": uses_goal, "trials_per_task": params.evaluate.trials_per_task,
+            "wall_seconds": time.perf_counter() - started,
+            "settings": {s: setting_metrics([r for r in summary["records"] if r["setting"] == s], s)
+                         for s in settings},
         }
         write_metrics(paths.metrics_path("evaluate", name), metrics)
-        return {k: v for k, v in metrics.items() if k not in ("episode_length",)}
+        return {s: m["success_mean"] for s, m in metrics["settings"].items()}
+
+
+def setting_metrics(records: list[dict], setting: str) -> dict:
+    summary = rollouts.summarize([rollouts.EpisodeResult(**r) for r in records])
+    per_task = summary["per_task"][setting]
+    return {
+        "episodes": summary["episodes"],
+        "success": {t: v["success_rate"] for t, v in per_task.items()},
+        "episode_length": {t: v["mean_length"] for t, v in per_task.items()},
+        "success_mean": summary["per_setting"][setting]["success_rate"],
+        "mean_episode_length": summary["per_setting"][setting]["mean_length"],
+        "step_latency_ms": summary["step_latency_ms"], "reset_latency_ms": summary["reset_latency_ms"],
+        "episode_seconds": summary["episode_seconds"],
+    }

@@ -71,9 +71,9 @@ def smoke(tmp_path_factory):
 def test_reports_come_from_stage_metrics(smoke):
     tables = smoke["repo"] / "reports" / "tables"
     main = (tables / "main_tabletop.md").read_text()
-    evaluation = json.loads(next((smoke["repo"] / "metrics" / "evaluate").glob("mini-cogact-gift-*-ours-42.json"))
-                            .read_text())
-    assert f"{100 * evaluation['success_mean']:.1f}" in main
+    evaluation = json.loads((smoke["repo"] / "metrics" / "evaluate" / "mini-cogact-gift-tabletop-gt-42.json").read_text())
+    for task, rate in evaluation["settings"]["visual_matching"]["success"].items():
+        assert f"{100 * rate:.1f}" in main, task
     for name in ("ablation_injection", "ablation_modality", "ablation_goal_quality", "seed_robustness", "overhead",
                  "edit_quality"):
         assert (tables / f"{name}.md").exists(), name
