@@ -39,6 +39,27 @@ class EpisodeSpec:
         return f"{self.benchmark}/{self.task}/{self.setting}/{self.seed}"
 
 
+def observation_space(image_size: int, state_dim: int, wrist_camera: bool) -> gym.spaces.Dict:
+    """The contract's observation dict: camera image(s) plus proprio state."""
+    image = gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+    spaces = {"image": image, "state": gym.spaces.Box(-np.inf, np.inf, (state_dim,), np.float32)}
+    if wrist_camera:
+        spaces["wrist_image"] = image
+    return gym.spaces.Dict(spaces)
+
+
+def action_space() -> gym.spaces.Box:
+    return gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
+
+
+def checked_action(action, dtype=np.float32) -> np.ndarray:
+    """The 7-D action as an array clipped to [-1, 1]; a wrong shape raises ValueError."""
+    action = np.asarray(action, dtype=dtype)
+    if action.shape != (ACTION_DIM,):
+        raise ValueError(f"action must have shape ({ACTION_DIM},), got {action.shape}")
+    return np.clip(action, -1.0, 1.0)
+
+
 class Benchmark(Protocol):
     """What the registry hands out for each benchmark name."""
 

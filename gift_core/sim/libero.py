@@ -21,9 +21,8 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
-from gift_core.sim.base import ACTION_DIM, SETTINGS, ExpertPolicy
+from gift_core.sim.base import SETTINGS, ExpertPolicy, action_space, checked_action, observation_space
 
 # suite -> max_episode_steps (lerobot 0.4.4's TASK_SUITE_MAX_STEPS: longest training demo plus margin)
 SUITES: dict[str, int] = {"libero_spatial": 280, "libero_object": 280, "libero_goal": 300, "libero_10": 520}
@@ -124,12 +123,8 @@ class LiberoEnv(gym.Env):
         context._set_mujoco_context_and_buffers()
         self._steps = 0
 
-        image = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
-        obs_spaces = {"image": image, "state": spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float32)}
-        if wrist_camera:
-            obs_spaces["wrist_image"] = image
-        self.observation_space = spaces.Dict(obs_spaces)
-        self.action_space = spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
+        self.observation_space = observation_space(image_size, STATE_DIM, wrist_camera)
+        self.action_space = action_space()
 
     def _observation(self, raw: dict) -> dict:
         state = np.concatenate([raw["robot0_eef_pos"], _axis_angle(raw["robot0_eef_quat"]),
@@ -156,10 +151,7 @@ class LiberoEnv(gym.Env):
         return self._observation(raw), self._info(False)
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
-        action = np.asarray(action, dtype=np.float32)
-        if action.shape != (ACTION_DIM,):
-            raise ValueError(f"action must have shape ({ACTION_DIM},), got {action.shape}")
-        raw, reward, _, _ = self._env.step(np.clip(action, -1.0, 1.0))
+        raw, reward, _, _ = self._env.step(checked_action(action))
         self._steps += 1
         success = bool(self._env.check_success())
         truncated = self._steps >= self.max_episode_steps and not success

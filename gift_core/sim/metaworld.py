@@ -23,10 +23,9 @@ import gymnasium as gym
 import metaworld.policies
 import mujoco
 import numpy as np
-from gymnasium import spaces
 from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
-from gift_core.sim.base import ACTION_DIM, SETTINGS, ExpertPolicy
+from gift_core.sim.base import SETTINGS, ExpertPolicy, action_space, checked_action, observation_space
 
 # task -> (instruction, scripted expert class in metaworld.policies). The instructions are lerobot
 # 0.4.4's TASK_DESCRIPTIONS (lerobot/envs/metaworld_config.json). The tasks are Meta-World's MT10 with
@@ -87,12 +86,8 @@ class MetaWorldEnv(gym.Env):
         self.raw_obs: np.ndarray | None = None
         self._steps = 0
 
-        image = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
-        obs_spaces = {"image": image, "state": spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float32)}
-        if wrist_camera:
-            obs_spaces["wrist_image"] = image
-        self.observation_space = spaces.Dict(obs_spaces)
-        self.action_space = spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
+        self.observation_space = observation_space(image_size, STATE_DIM, wrist_camera)
+        self.action_space = action_space()
 
     def _render(self, camera: str) -> np.ndarray:
         self._renderer.update_scene(self._env.data, camera=camera)
@@ -132,10 +127,7 @@ class MetaWorldEnv(gym.Env):
         return self._observation(), self._info(False)
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
-        action = np.asarray(action, dtype=np.float32)
-        if action.shape != (ACTION_DIM,):
-            raise ValueError(f"action must have shape ({ACTION_DIM},), got {action.shape}")
-        mw_action = np.clip(action[[0, 1, 2, 6]], -1.0, 1.0)
+        mw_action = checked_action(action)[[0, 1, 2, 6]]
         self.raw_obs, reward, _, _, mw_info = self._env.step(mw_action)
         self._steps += 1
         success = bool(mw_info["success"])

@@ -6,7 +6,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from gift_core.sim.base import ACTION_DIM, SETTINGS
+from gift_core.sim.base import SETTINGS, action_space, checked_action
 from gift_core.sim.tabletop import scene
 from gift_core.sim.tabletop.scene import shape_of
 from gift_core.sim.tabletop.tasks import FAMILIES, SUCCESS, TaskInstance, sample_colors, sample_task, well_posed
@@ -97,7 +97,7 @@ class TabletopEnv(gym.Env):
         if wrist_camera:
             spaces["wrist_image"] = image
         self.observation_space = gym.spaces.Dict(spaces)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
+        self.action_space = action_space()
 
         self.task: TaskInstance | None = None
         self.steps = 0
@@ -185,10 +185,7 @@ class TabletopEnv(gym.Env):
         """Apply one control step of `action` to the physics (no rendering); return task success."""
         if self.task is None:
             raise RuntimeError("call reset() before step()")
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (ACTION_DIM,):
-            raise ValueError(f"action must have shape ({ACTION_DIM},), got {action.shape}")
-        action = np.clip(action, -1.0, 1.0)
+        action = checked_action(action, np.float64)
         grip = self.grip_pos()
         target = np.clip(self._target_pos + action[:3] * POS_SCALE, grip - LEASH, grip + LEASH)
         self._target_pos = np.clip(target, WORKSPACE_LOW, WORKSPACE_HIGH)
