@@ -72,6 +72,8 @@ def test_from_pretrained_rejects_other_family_and_missing_dir(tmp_path):
 def test_bad_config_values_are_named():
     with pytest.raises(ValueError, match="n_action_steps=9"):
         make_policy("mini-cogact", chunk_size=8, n_action_steps=9)
+    with pytest.raises(ValueError, match="'x0'"):
+        make_policy("mini-cogact", prediction_type="x0")
 
 
 @pytest.mark.parametrize("family", FAMILIES)

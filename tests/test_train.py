@@ -96,3 +96,4 @@ def test_interrupted_finetune_resumes_to_the_same_weights(data, base_dir, tmp_pa
     assert straight.keys() == again.keys()
     assert all(torch.equal(straight[name], again[name]) for name in straight)
     assert torch.count_nonzero(straight["injector.zero_conv.weight"]) > 0
+
