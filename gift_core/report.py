@@ -154,9 +154,11 @@ def seed_robustness(runs, backbone, benchmark, setting, tasks, source, seeds: li
 
 
 def overhead(runs: dict, finetunes: dict[str, dict], goal_stats: dict, backbones: list[str], benchmark: str,
-             setting: str, source: str, seed: int) -> Table:
-    """The paper's system-overhead table from measured numbers: params, latency, edit time, episode cost."""
-    edit = goal_stats.get(f"{source}-{seed}", {}).get("seconds_per_goal")
+             setting: str, source: str, seed: int, editor_source: str) -> Table:
+    """The paper's system-overhead table from measured numbers: params, latency, edit time, episode cost.
+
+    Steps and step times come from the main results' runs; the edit time is `editor_source`'s per goal."""
+    edit = goal_stats.get(f"{editor_source}-{seed}", {}).get("seconds_per_goal")
     header = ["Model", "Params (base+GIFT)", "Trainable", "Step time (base+GIFT)", "Edit", "Steps (B / G)",
               "Ep. cost (B / G)", "Overhead"]
     rows, chart = [], {}
@@ -182,7 +184,8 @@ def overhead(runs: dict, finetunes: dict[str, dict], goal_stats: dict, backbones
         ])
         chart.setdefault("base", {})[backbone] = base_cost
         chart.setdefault("GIFT (incl. edit)", {})[backbone] = gift_cost
-    title = f"System-level overhead ({benchmark}, {SETTING_NAMES[setting]}; CPU, measured in the evaluation stage)"
+    title = (f"System-level overhead ({benchmark}, {SETTING_NAMES[setting]}; CPU; edit = `{editor_source}` "
+             "seconds per goal, a one-time cost per episode)")
     return Table("overhead", title, header, rows, chart)
 
 

@@ -34,7 +34,8 @@ def build_tables(params: Params) -> list[report.Table]:
         report.seed_robustness(runs, ab.backbone, ab.benchmark, ab.setting, tasks, params.goals.seed_source,
                                [seed, *params.goals.extra_seeds]),
         report.overhead(runs, _read_dir(paths.METRICS / "finetune"), _read_dir(paths.METRICS / "goals"),
-                        params.backbones, ab.benchmark, params.evaluate.settings[0], source, seed),
+                        params.backbones, ab.benchmark, params.evaluate.settings[0], source, seed,
+                        params.goals.seed_source),
     ]
     quality = paths.METRICS / "edit_quality" / "quality.json"
     if quality.exists():
