@@ -2,7 +2,7 @@
 
 Per family: parameters (base + GIFT extra, frozen encoders included), trainable parameters, per-step
 policy latency of base vs GIFT measured side by side (interleaved; F_g cached once per episode), peak
-memory of an inference process (max RSS, each measured in a fresh spawned process), and the time of a
+memory of an inference process (VmHWM of a fresh spawned process running 12 rollout steps), and the time of a
 GIFT fine-tune step (cached frozen features) against a full fine-tune step of the same backbone
 (encoder unfrozen, images through it), both scaled to one epoch of the embedded dataset.
 
@@ -16,7 +16,6 @@ import argparse
 import copy
 import json
 import multiprocessing
-import resource
 import statistics
 import time
 from pathlib import Path
@@ -51,12 +50,13 @@ def policies(family: str, state_dim: int):
 
 
 def step_latency(base, gift, images, states, instruction, goal, rounds: int) -> tuple[float, float]:
-    """Median ms of one policy step (encode o_t + trunk + head), base and GIFT interleaved."""
+    """Median ms of one policy step (encode o_t + trunk + head), base and GIFT interleaved (ABBA order)."""
     text, f_g = encode_texts([instruction]), encode_images(goal[None])
     times = {"base": [], "gift": []}
     for i in range(rounds + 3):
         image, state = images[i % len(images)][None], torch.from_numpy(states[i % len(states)])[None]
-        for name, policy, goal_features in (("base", base, None), ("gift", gift, f_g)):
+        pair = [("base", base, None), ("gift", gift, f_g)]
+        for name, policy, goal_features in (pair if i % 2 else pair[::-1]):
             start = time.perf_counter()
             with torch.inference_mode():
                 policy.predict_chunk(encode_images(image), text, state, goal_features, torch.Generator().manual_seed(i))
@@ -65,20 +65,22 @@ def step_latency(base, gift, images, states, instruction, goal, rounds: int) -> 
     return 1000 * statistics.median(times["base"]), 1000 * statistics.median(times["gift"])
 
 
-def _peak_rss_mb(family: str, goal: bool, images: np.ndarray, states: np.ndarray, instruction: str) -> float:
+def _peak_memory_mb(family: str, goal: bool, images: np.ndarray, states: np.ndarray, instruction: str) -> float:
     torch.set_num_threads(1)
     base, gift = policies(family, states.shape[1])
     policy = gift if goal else base
     policy.reset_episode(instruction, images[-1] if goal else None)
     for t in range(12):
         policy.act({"image": images[t], "state": states[t]})
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    # VmHWM (not ru_maxrss, which a spawned child inherits from its parent's image across exec)
+    status = Path("/proc/self/status").read_text().splitlines()
+    return next(int(line.split()[1]) for line in status if line.startswith("VmHWM")) / 1024
 
 
 def peak_memory(family: str, images: np.ndarray, states: np.ndarray, instruction: str) -> tuple[float, float]:
-    """Max RSS (MB) of a fresh process running 12 rollout steps, base then GIFT."""
+    """Peak resident memory (MB) of a fresh process running 12 rollout steps, base then GIFT."""
     with multiprocessing.get_context("spawn").Pool(1, maxtasksperchild=1) as pool:
-        return tuple(pool.apply(_peak_rss_mb, (family, goal, images[:13], states[:13], instruction))
+        return tuple(pool.apply(_peak_memory_mb, (family, goal, images[:13], states[:13], instruction))
                      for goal in (False, True))
 
 
@@ -89,10 +91,11 @@ def train_step_seconds(gift, images, states, actions, instruction, steps: int) -
     goal_images = torch.from_numpy(images[-1:]).expand(TRAIN_BATCH, -1, -1, -1)
     chunk = gift.config.chunk_size
     padded = np.concatenate([actions, np.repeat(actions[-1:], chunk, 0)])
-    batch = {"text": encode_texts([instruction]).expand(TRAIN_BATCH, -1), "state": torch.from_numpy(states[index.numpy()]),
+    batch = {"text": encode_texts([instruction]).clone().expand(TRAIN_BATCH, -1), "state": torch.from_numpy(states[index.numpy()]),
              "actions": torch.from_numpy(np.stack([padded[t:t + chunk] for t in index.tolist()]))}
     start = time.perf_counter()
-    cached = {"f_t": encode_images(images[index.numpy()]), "f_g": encode_images(images[-1:]).expand(TRAIN_BATCH, -1, -1, -1)}
+    cached = {"f_t": encode_images(images[index.numpy()]).clone(),
+              "f_g": encode_images(images[-1:]).clone().expand(TRAIN_BATCH, -1, -1, -1)}
     encode_seconds = time.perf_counter() - start
 
     lite = copy.deepcopy(gift).train()
@@ -119,7 +122,7 @@ def train_step_seconds(gift, images, states, actions, instruction, steps: int) -
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--families", nargs="+", default=sorted(POLICIES), choices=sorted(POLICIES))
-    parser.add_argument("--rounds", type=int, default=30, help="interleaved latency measurements per family")
+    parser.add_argument("--rounds", type=int, default=60, help="interleaved latency measurements per family")
     parser.add_argument("--train-steps", type=int, default=2, help="timed training steps per kind and family")
     parser.add_argument("--out", type=Path, default=Path("bench/out/overhead.json"))
     args = parser.parse_args()
@@ -138,21 +141,21 @@ def main() -> None:
             "family": family, "params_base": count(base) + encoders, "params_gift_extra": count(gift.injector),
             "trainable": sum(p.numel() for g in gift.gift_parameter_groups().values() for p in g),
             "step_ms_base": base_ms, "step_ms_gift": gift_ms, "latency_ratio": gift_ms / base_ms,
-            "peak_rss_mb_base": base_mb, "peak_rss_mb_gift": gift_mb,
+            "peak_mb_base": base_mb, "peak_mb_gift": gift_mb,
             "epoch_s_gift_cached": gift_s * steps_per_epoch, "epoch_s_gift_with_encoding": (gift_s + encode_s) * steps_per_epoch,
             "epoch_s_full": full_s * steps_per_epoch,
             "epoch_ratio_cached": gift_s / full_s, "epoch_ratio_with_encoding": (gift_s + encode_s) / full_s,
         })
 
     header = (f"{'model':<13}{'params':>17}{'trainable':>11}{'step ms (B / G)':>18}{'ratio':>7}"
-              f"{'peak RSS MB (B / G)':>21}{'epoch s: GIFT / +enc / full':>30}{'ratio (+enc)':>15}")
+              f"{'peak MB (B / G)':>21}{'epoch s: GIFT / +enc / full':>30}{'ratio (+enc)':>15}")
     print(f"CPU threads: {torch.get_num_threads()}, epoch = {EPOCH_FRAMES} frames, batch {TRAIN_BATCH}")
     print(header)
     for r in rows:
         params = f"{r['params_base'] / 1e6:.2f}M+{r['params_gift_extra'] / 1e6:.2f}M"
         print(f"{r['family']:<13}{params:>17}{r['trainable'] / 1e6:>10.2f}M"
               f"{r['step_ms_base']:>9.1f} / {r['step_ms_gift']:<6.1f}{r['latency_ratio']:>7.3f}"
-              f"{r['peak_rss_mb_base']:>12.0f} / {r['peak_rss_mb_gift']:<6.0f}"
+              f"{r['peak_mb_base']:>12.0f} / {r['peak_mb_gift']:<6.0f}"
               f"{r['epoch_s_gift_cached']:>12.0f} / {r['epoch_s_gift_with_encoding']:.0f} / {r['epoch_s_full']:<6.0f}"
               f"{r['epoch_ratio_cached']:>7.3f} ({r['epoch_ratio_with_encoding']:.3f})")
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -63,7 +63,7 @@ def encode_episodes(episodes: list[Episode], batch_size: int = 64, dtype: torch.
         features[start:start + len(episode)] = encode_images(episode.images, batch_size).to(dtype)
     instructions = sorted({e.instruction for e in episodes})
     ids = torch.tensor([instructions.index(e.instruction) for e in episodes])
-    return FeatureCache(features, starts, lengths, encode_texts(instructions), ids, instructions)
+    return FeatureCache(features, starts, lengths, encode_texts(instructions).clone(), ids, instructions)
 
 
 def save_features(cache: FeatureCache, directory: str | Path) -> Path:
