@@ -6,6 +6,7 @@ writes into the same content-addressed cache (entries are written atomically, so
 
 from __future__ import annotations
 
+import threading
 import time
 
 import mlflow
@@ -25,6 +26,8 @@ from tasks.runners import task_runner
 from tasks.tracking import stage_run, write_metrics
 
 EDITOR_SOURCES = ("ours", "turbo", "susie")
+# diffusers builds models on accelerate's meta device by patching torch globally: not thread-safe.
+_LOADING = threading.Lock()
 
 
 def source_context(params: Params) -> SourceContext:
@@ -46,7 +49,8 @@ def evaluation_specs(params: Params, source: str, seed: int) -> list:
 @task(name="goal-shard", task_run_name="goals {source_name} shard {shard_index}", retries=1, cache_policy=NO_CACHE)
 def goal_shard(params: Params, source_name: str, seed: int, episodes: list, cache_dir: str,
                shard_index: int) -> tuple[dict, dict]:
-    source = build_source(source_name, source_context(params))
+    with _LOADING:
+        source = build_source(source_name, source_context(params))
     return generate_goals(episodes, source, seed, cache_dir, progress=True)
 
 
