@@ -118,7 +118,7 @@ def test_mlflow_run_tree(smoke):
         assert run.data.tags["params_hash"] == parent.data.tags["params_hash"]
         assert len(run.data.tags["git_commit"]) == 40
     evaluations = [r for r in children if r.data.tags["stage"] == "evaluate"]
-    assert all("success_mean" in r.data.metrics for r in evaluations)
+    assert all("settings.visual_matching.success_mean" in r.data.metrics for r in evaluations)
     assert {r.data.tags["variant"] for r in evaluations} >= {"base", "gift"}
 
 
