@@ -134,5 +134,38 @@ def pipeline(
     raise typer.Exit(code)
 
 
+@app.command()
+def timing(params_file: Optional[str] = typer.Option(None, "--params")):
+    """Where the last pipeline run's time went: wall seconds per stage, from its MLflow run tree."""
+    from collections import defaultdict
+
+    from mlflow.tracking import MlflowClient
+
+    params = _load(params_file, None)
+    client = MlflowClient(tracking_uri=params.tracking.uri)
+    experiment = client.get_experiment_by_name(params.tracking.experiment)
+    if experiment is None:
+        raise typer.BadParameter(f"no MLflow experiment {params.tracking.experiment!r} yet: run the pipeline")
+    runs = client.search_runs([experiment.experiment_id], "tags.stage = 'pipeline'", max_results=1,
+                              order_by=["attributes.start_time DESC"])
+    if not runs:
+        raise typer.BadParameter("no pipeline run recorded yet")
+    parent = runs[0]
+    children = client.search_runs([experiment.experiment_id], f"tags.mlflow.parentRunId = '{parent.info.run_id}'",
+                                  max_results=5000)
+    seconds, counts = defaultdict(float), defaultdict(int)
+    for run in children:
+        if run.info.end_time:
+            seconds[run.data.tags["stage"]] += (run.info.end_time - run.info.start_time) / 1000
+            counts[run.data.tags["stage"]] += 1
+    total = ((parent.info.end_time or max(r.info.end_time or 0 for r in children)) - parent.info.start_time) / 1000
+    typer.echo(f"pipeline run {parent.info.run_id}: {total / 60:.1f} min wall")
+    typer.echo(f"{'stage':<18}{'runs':>5}{'minutes':>9}{'share':>7}")
+    for stage, value in sorted(seconds.items(), key=lambda kv: -kv[1]):
+        typer.echo(f"{stage:<18}{counts[stage]:>5}{value / 60:>9.1f}{100 * value / total:>6.0f}%")
+    typer.echo(f"{'(outside stages)':<18}{'':>5}{(total - sum(seconds.values())) / 60:>9.1f}"
+               f"{100 * (1 - sum(seconds.values()) / total):>6.0f}%  process start-up, DVC hashing")
+
+
 if __name__ == "__main__":
     app()
