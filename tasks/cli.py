@@ -28,7 +28,6 @@ STAGES = {
     "pretrain": "tasks.policy:pretrain",
     "finetune": "tasks.policy:finetune",
     "evaluate": "tasks.evaluate:evaluate",
-    "overhead": "tasks.evaluate:overhead",
     "report": "tasks.report:report_stage",
 }
 

@@ -63,3 +63,16 @@ def test_benchmark_names_are_checked():
         "task_families": ["x"], "episodes_per_task": 2}}})
     with pytest.raises(ConfigError, match=r"benchmarks: unknown benchmark\(s\) \['simpler'\]"):
         validate_params(raw)
+
+
+def test_every_stage_in_dvc_yaml_resolves_to_a_function():
+    from tasks.cli import STAGES, stage_function
+
+    dvc = yaml.safe_load((ROOT / "dvc.yaml").read_text())
+    named = set()
+    for stage in dvc["stages"].values():
+        command = stage.get("cmd") or stage["do"]["cmd"]
+        named.add(command.split("run-stage")[1].split()[0])
+    assert named <= set(STAGES), named - set(STAGES)
+    for name in STAGES:
+        assert callable(stage_function(name))
