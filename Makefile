@@ -31,6 +31,7 @@ system-deps:
 
 setup: system-deps
 	@scripts/setup_env.sh >/dev/null
+	@[ -x "$(VENV)/bin/gift" ] || { printf '#!/bin/sh\n# the gift CLI of the clone you run it in (from its root)\nexec "%s/bin/python" -m tasks.cli "$$@"\n' "$(VENV)" > "$(VENV)/bin/gift"; chmod +x "$(VENV)/bin/gift"; }
 	@git config user.email >/dev/null || git config user.email "gift@localhost"
 	@git config user.name >/dev/null || git config user.name "gift"
 	@[ -d .dvc ] || $(RUN) dvc init -q
