@@ -62,6 +62,3 @@ def report_stage(params: Params) -> dict:
         summary.write_text(intro + "\n".join(t.markdown() for t in tables))
         mlflow.log_artifacts(str(TABLES), "tables")
         return {"tables": [t.name for t in tables]}
-
-
-
