@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 import json
 import os
+import signal
 import subprocess
 import sys
 from typing import Optional
@@ -56,6 +57,12 @@ def _limit_threads() -> None:
     torch.set_num_threads(int(os.environ.get("GIFT_TORCH_THREADS", "1")))
 
 
+def _exit_on_sigterm() -> None:
+    """SIGTERM (a killed `dvc repro`, a cancelled Prefect run) becomes SystemExit, so the exit handlers run:
+    multiprocessing's terminates the rollout workers instead of leaving them orphaned, MLflow ends the run."""
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+
+
 @app.command("run-stage")
 def run_stage(
     name: str = typer.Argument(..., help=f"one of: {', '.join(STAGES)}"),
@@ -72,6 +79,7 @@ def run_stage(
     function = stage_function(name)
     params = _load(params_file, profile)
     _limit_threads()
+    _exit_on_sigterm()
     options = {k: v for k, v in dict(backbone=backbone, variant=variant, benchmark=benchmark, setting=setting,
                                      source=source, seed=seed).items() if v is not None}
     try:
@@ -129,8 +137,24 @@ def pipeline(
     params = _load(None, profile)
     with local_server(), pipeline_run(params, f"pipeline-{params.profile}"):
         command = ["dvc", "repro", *(["--force"] if force else []), *(targets or [])]
-        code = subprocess.call(command)
+        code = call_process_group(command)
     raise typer.Exit(code)
+
+
+def call_process_group(command: list[str]) -> int:
+    """Run `command` in its own process group; SIGTERM / SIGINT to us goes to the whole group (dvc, the
+    stage process, its rollout workers), so a stopped pipeline leaves nothing running."""
+    process = subprocess.Popen(command, start_new_session=True)
+
+    def forward(signum, frame):
+        os.killpg(process.pid, signum)
+
+    previous = {sig: signal.signal(sig, forward) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        return process.wait()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 @app.command()
