@@ -8,8 +8,8 @@ seed: 0
 # Every benchmark of the matrix: its own demos, split, features and policies. The editor trains on
 # the triples of all of them (a mixed set, as in the paper's appendix A.2).
 benchmarks:
-  tabletop:
-    task_families: [pick, move_near, drawer, put_in_drawer, stack, put_on, put_in_basket]
+  tabletop:                  # 4 of the 7 families, as SIMPLER's 4 tasks per robot (all 7: profiles/paper.yaml)
+    task_families: [pick, move_near, drawer, stack]
     episodes_per_task: 30
   metaworld:
     task_families: [reach-v3, button-press-topdown-v3, drawer-open-v3, push-v3]
