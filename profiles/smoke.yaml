@@ -19,7 +19,7 @@ evaluate:
   benchmarks: [tabletop]
   settings: [visual_matching]
   trials_per_task: 2
-  workers: 1
+  workers: 2                    # two mapped goal / rollout shards, as the default runs them
 ablations:
   backbone: mini-cogact
   variants: [film]

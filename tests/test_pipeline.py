@@ -81,6 +81,13 @@ def test_reports_come_from_stage_metrics(smoke):
     assert list((smoke["repo"] / "reports" / "goal_grids").glob("*.png"))
 
 
+def test_goals_fan_out_over_mapped_shards(smoke):
+    """The editor source ran as two mapped Prefect tasks (two editors loaded side by side) and covered
+    every ablation episode: 2 families x 2 trials in the ablation setting."""
+    metrics = json.loads((smoke["repo"] / "metrics" / "goals" / "ours-42.json").read_text())
+    assert metrics["shards"] == 2 and metrics["episodes"] == 4 and metrics["generated"] == 4, metrics
+
+
 def test_second_repro_is_a_no_op(smoke):
     result = _run(["dvc", "repro"], smoke["repo"], smoke["server_env"])
     assert "Running stage" not in result.stdout, result.stdout
