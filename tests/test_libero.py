@@ -48,3 +48,29 @@ def test_one_task_from_init_state_zero():
         assert again["image"].tobytes() == first["image"].tobytes()
     finally:
         env.close()
+
+
+def test_registry_names_every_suite_without_importing_libero():
+    from gift_core.sim.registry import get_benchmark
+
+    default = get_benchmark("libero")
+    assert (default.name, default.suite, default.max_episode_steps) == ("libero", "libero_goal", 300)
+    for suite, steps in libero.SUITES.items():
+        bench = get_benchmark(suite)
+        assert (bench.name, bench.suite, bench.max_episode_steps) == (suite, suite, steps)
+
+
+def test_a_suite_is_a_benchmark_name_in_params(tmp_path):
+    from pathlib import Path
+
+    import yaml
+
+    from gift_core.config import deep_merge, load_params
+
+    params = yaml.safe_load(Path("params.yaml").read_text())
+    params["benchmarks"] = {"libero_10": {"task_families": ["some_task"], "episodes_per_task": 2}}
+    params = deep_merge(params, {"evaluate": {"benchmarks": ["libero_10"], "settings": ["visual_matching"]},
+                                 "ablations": {"benchmark": "libero_10"}})
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params))
+    assert list(load_params(path, None).benchmarks) == ["libero_10"]

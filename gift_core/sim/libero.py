@@ -162,15 +162,16 @@ class LiberoEnv(gym.Env):
 
 
 class LiberoBenchmark:
-    """The registry's `libero` entry: one LIBERO suite (default libero_goal), its ten tasks by name."""
+    """One LIBERO suite, its tasks by name. The registry names each suite (`libero_spatial`, ...) and
+    `libero` for the default suite (libero_goal)."""
 
-    name = "libero"
     state_dim = STATE_DIM
 
-    def __init__(self, suite: str = DEFAULT_SUITE):
+    def __init__(self, suite: str = DEFAULT_SUITE, name: str | None = None):
         if suite not in SUITES:
             raise ValueError(f"unknown LIBERO suite {suite!r}; valid: {list(SUITES)}")
         self.suite = suite
+        self.name = name or suite
         self.max_episode_steps = SUITES[suite]
 
     def task_names(self) -> list[str]:

@@ -6,18 +6,22 @@ import importlib
 
 from gift_core.sim.base import SETTINGS, Benchmark
 
-BENCHMARKS: dict[str, str] = {
-    "tabletop": "gift_core.sim.tabletop:TabletopBenchmark",
-    "metaworld": "gift_core.sim.metaworld:MetaWorldBenchmark",
-    "libero": "gift_core.sim.libero:LiberoBenchmark",
+LIBERO = "gift_core.sim.libero:LiberoBenchmark"
+# name -> ("module:Class", constructor arguments)
+BENCHMARKS: dict[str, tuple[str, dict]] = {
+    "tabletop": ("gift_core.sim.tabletop:TabletopBenchmark", {}),
+    "metaworld": ("gift_core.sim.metaworld:MetaWorldBenchmark", {}),
+    "libero": (LIBERO, {"suite": "libero_goal", "name": "libero"}),   # the default suite
+    **{suite: (LIBERO, {"suite": suite}) for suite in ("libero_spatial", "libero_object", "libero_goal", "libero_10")},
 }
 
 
 def get_benchmark(name: str) -> Benchmark:
     if name not in BENCHMARKS:
         raise ValueError(f"unknown benchmark {name!r}; valid benchmarks: {sorted(BENCHMARKS)}")
-    module_name, class_name = BENCHMARKS[name].split(":")
-    return getattr(importlib.import_module(module_name), class_name)()
+    path, arguments = BENCHMARKS[name]
+    module_name, class_name = path.split(":")
+    return getattr(importlib.import_module(module_name), class_name)(**arguments)
 
 
 def check_tasks(benchmark: Benchmark, tasks: list[str]) -> None:
