@@ -147,7 +147,10 @@ def call_process_group(command: list[str]) -> int:
     process = subprocess.Popen(command, start_new_session=True)
 
     def forward(signum, frame):
-        os.killpg(process.pid, signum)
+        try:
+            os.killpg(process.pid, signum)
+        except ProcessLookupError:   # the group has already exited
+            pass
 
     previous = {sig: signal.signal(sig, forward) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:

@@ -78,7 +78,8 @@ def goals(params: Params, source: str, seed: int) -> dict:
         index = {k: v for part_index, _ in parts for k, v in part_index.items()}
         save_goal_index(index, paths.goal_index_path(source, seed))
         generated = sum(stats["generated"] for _, stats in parts)
-        metrics = {"source": source, "seed": seed, "episodes": len(index), "shards": len(shards), "generated": generated,
+        metrics = {"source": source, "seed": seed, "episodes": len(index), "shards": len(shards),
+                   "generated": generated,
                    "hits": sum(stats["hits"] for _, stats in parts), "seconds": seconds,
                    "seconds_per_goal": seconds / generated * workers if generated else None}
         write_metrics(paths.metrics_path("goals", name), {k: v for k, v in metrics.items() if v is not None})

@@ -64,4 +64,3 @@ def test_parallel_evaluation_of_base_and_gift_policies(tmp_path):
         assert all(0 < r["length"] <= 40 for r in result["records"])
     # at initialisation GIFT acts exactly as its base, so the rollouts coincide
     assert [r["length"] for r in results["base"]["records"]] == [r["length"] for r in results["gift"]["records"]]
-

@@ -12,6 +12,21 @@ from policy_data import SMALL
 
 FIELDS = {**SMALL, "state_dim": 7}
 
+
+def start_script(path, text: str, *args: str) -> subprocess.Popen:
+    path.write_text(text)
+    env = {**os.environ, "PYTHONPATH": os.getcwd()}
+    return subprocess.Popen([sys.executable, str(path), *args], env=env, stdout=subprocess.PIPE, text=True)
+
+
+def wait_for_children(pid: int, wanted, count: int, timeout: float) -> list[psutil.Process]:
+    """The descendants of `pid` that `wanted` accepts, once there are `count` of them (or at the timeout)."""
+    deadline, found = time.time() + timeout, []
+    while len(found) < count and time.time() < deadline:
+        found = [c for c in psutil.Process(pid).children(recursive=True) if wanted(c)]
+        time.sleep(0.2)
+    return found
+
 SIGTERM_SCRIPT = """
 import sys, torch
 from tasks.cli import _exit_on_sigterm
@@ -27,18 +42,10 @@ evaluate(sys.argv[1], eval_specs("tabletop", ["pick"], ["visual_matching"], 40, 
 
 def test_sigterm_tears_the_rollout_workers_down(tmp_path):
     """A stage stopped by SIGTERM exits through its exit handlers (status 143) and leaves no rollout worker."""
-    script = tmp_path / "stage.py"
-    script.write_text(SIGTERM_SCRIPT.format(fields=FIELDS))
-    env = {**os.environ, "PYTHONPATH": os.getcwd()}
-    stage = subprocess.Popen([sys.executable, str(script), str(tmp_path / "policy")], env=env,
-                             stdout=subprocess.PIPE, text=True)
+    stage = start_script(tmp_path / "stage.py", SIGTERM_SCRIPT.format(fields=FIELDS), str(tmp_path / "policy"))
     try:
         assert stage.stdout.readline().strip() == "evaluating"
-        deadline = time.time() + 120
-        workers: list = []
-        while len(workers) < 2 and time.time() < deadline:
-            workers = [c for c in psutil.Process(stage.pid).children(recursive=True) if "resource_tracker" not in " ".join(c.cmdline())]
-            time.sleep(0.5)
+        workers = wait_for_children(stage.pid, lambda c: "resource_tracker" not in " ".join(c.cmdline()), 2, 120)
         assert len(workers) >= 2, "the rollout workers never started"
         time.sleep(3)   # let them load the policy and start rolling out
         stage.send_signal(signal.SIGTERM)
@@ -59,16 +66,10 @@ sys.exit(call_process_group(["bash", "-c", "sleep 300 & sleep 300 & wait"]))
 
 
 def test_sigterm_to_the_pipeline_stops_its_whole_process_group(tmp_path):
-    script = tmp_path / "pipeline.py"
-    script.write_text(PIPELINE_SCRIPT)
-    env = {**os.environ, "PYTHONPATH": os.getcwd()}
-    pipeline = subprocess.Popen([sys.executable, str(script)], env=env, stdout=subprocess.PIPE, text=True)
+    pipeline = start_script(tmp_path / "pipeline.py", PIPELINE_SCRIPT)
     try:
         assert pipeline.stdout.readline().strip() == "started"
-        deadline, sleepers = time.time() + 30, []
-        while len(sleepers) < 2 and time.time() < deadline:
-            sleepers = [c for c in psutil.Process(pipeline.pid).children(recursive=True) if c.name() == "sleep"]
-            time.sleep(0.2)
+        sleepers = wait_for_children(pipeline.pid, lambda c: c.name() == "sleep", 2, 30)
         assert len(sleepers) == 2
         pipeline.send_signal(signal.SIGTERM)
         pipeline.wait(timeout=30)
