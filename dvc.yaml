@@ -256,7 +256,7 @@ stages:
       - evaluate.settings
       - evaluate.trials_per_task
       - evaluate.seed_offset
-      - benchmarks.${item.benchmark}.task_families
+      - benchmarks.${item.benchmark}
       - dataset.image_size
     metrics:
       - metrics/evaluate/${item.backbone}-${item.policy}-${item.benchmark}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}

@@ -14,6 +14,7 @@ benchmarks:
   metaworld:
     task_families: [reach-v3, button-press-topdown-v3, drawer-open-v3, push-v3]
     episodes_per_task: 12
+    settings: [visual_matching]   # VM only, to keep make pipeline within the hour (MetaWorldEnv has VA too)
 
 dataset:                     # shared by every benchmark's demonstrations
   setting: visual_matching   # demos are recorded in the canonical look

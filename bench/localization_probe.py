@@ -1,7 +1,8 @@
 """How much object position the frozen MobileNetV2 feature maps carry (a diagnostic for issue 3).
 
-Kernel-ridge probes, fitted on the first frames of `--train` tabletop `pick` scenes and scored on
-`--test` more, regress object positions from each candidate F_t. Printed per feature map: the probe's
+Kernel-ridge probes, fitted on the first frames of `--train` tabletop `move_near` scenes (a cube and a
+can on a jittered grid of slots) and scored on `--test` more, regress object positions from each
+candidate F_t. Printed per feature map: the probe's
 mean absolute error divided by that of predicting the train mean (1.0 = no usable position information).
 
     python bench/localization_probe.py [--train 320 --test 80]
@@ -18,7 +19,6 @@ import torch.nn.functional as F
 from gift_core.encoders import image_encoder
 from gift_core.sim.registry import make_env
 
-SLOTS = ("cube0", "cube1", "can0", "can1")
 # name -> (how many of MobileNetV2's feature blocks, upsample the 128 px input x2 first)
 FEATURE_MAPS = {"final 1280x4x4 (F_t)": (19, False), "stride-16 96x8x8": (14, False),
                 "final at 256 px 1280x8x8": (19, True)}
@@ -28,13 +28,13 @@ TARGETS = {"centroid of the objects": lambda p: np.mean(p, 0),
 
 
 def scenes(n: int) -> tuple[np.ndarray, list[list[np.ndarray]]]:
-    env = make_env("tabletop", "pick", "visual_matching", 128)
+    env = make_env("tabletop", "move_near", "visual_matching", 128)
     images, positions = [], []
     try:
         for seed in range(n):
             obs, _ = env.reset(seed=seed)
             images.append(obs["image"])
-            positions.append([env.object_pos(s)[:2].copy() for s in SLOTS])
+            positions.append([env.object_pos(s)[:2].copy() for s in env.family.layout.objects])
     finally:
         env.close()
     return np.stack(images), positions

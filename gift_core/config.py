@@ -42,6 +42,8 @@ class BenchmarkParams(Section):
 
     task_families: list[str] = Field(min_length=1)
     episodes_per_task: int = Field(ge=2)
+    # evaluation settings for this benchmark (default: evaluate.settings)
+    settings: list[Literal["visual_matching", "variant_aggregation"]] | None = Field(default=None, min_length=1)
 
 
 class EncoderParams(Section):
@@ -213,6 +215,10 @@ class Params(Section):
         if self.editor.turbo_steps > self.editor.steps:
             raise ValueError("editor.turbo_steps: must not exceed editor.steps")
         return self
+
+    def settings_of(self, benchmark: str) -> list[str]:
+        """The settings `benchmark` is evaluated in: its own `settings`, else evaluate.settings."""
+        return benchmark_spec(self, benchmark).settings or self.evaluate.settings
 
     def hash(self) -> str:
         """Stable hash of the validated params (tagged on every MLflow run)."""

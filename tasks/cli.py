@@ -103,8 +103,9 @@ def info(params_file: Optional[str] = typer.Option(None, "--params"), profile: O
                f"MUJOCO_GL={os.environ.get('MUJOCO_GL', '(unset)')}")
     typer.echo(f"backbones: {', '.join(params.backbones)}")
     for name, bench in params.benchmarks.items():
-        typer.echo(f"benchmark {name}: {len(bench.task_families)} task families x {bench.episodes_per_task} demos")
-    typer.echo(f"evaluated on: {', '.join(params.evaluate.benchmarks)}  settings: {', '.join(params.evaluate.settings)}")
+        typer.echo(f"benchmark {name}: {len(bench.task_families)} task families x {bench.episodes_per_task} demos, "
+                   f"evaluated in {', '.join(params.settings_of(name))}")
+    typer.echo(f"evaluated on: {', '.join(params.evaluate.benchmarks)}")
     typer.echo(f"tracking: {params.tracking.uri}")
     typer.echo(f"stages: {', '.join(STAGES)}")
 

@@ -52,11 +52,11 @@ def run_rollouts(params: Params, policy_dir: str, specs: list, goals: dict | Non
 @task(name="evaluate")
 def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source: str, seed: int,
              setting: str | None = None) -> dict:
-    """Roll out one policy on one benchmark, in `setting` or else every evaluate.settings."""
+    """Roll out one policy on one benchmark, in `setting` or else every setting of the benchmark's."""
     if variant != "base" and variant not in params.variants:
         raise ValueError(f"unknown policy variant {variant!r}; valid: ['base', *{sorted(params.variants)}]")
     uses_goal = variant != "base" and params.variants[variant].goal
-    settings = [setting] if setting else params.evaluate.settings
+    settings = [setting] if setting else params.settings_of(benchmark)
     name = evaluation_name(backbone, variant, benchmark, source, seed)
     specs = rollouts.eval_specs(benchmark, benchmark_spec(params, benchmark).task_families, settings,
                                 params.evaluate.trials_per_task, params.evaluate.seed_offset)

@@ -12,10 +12,10 @@ from gift_core.features import build_features
 from tasks.tracking import stage_run
 
 
-def train_episodes(benchmark: str):
+def train_episodes(benchmark: str, images: bool = True):
     """The train split's episodes, in manifest order (the order the feature cache follows)."""
     manifest = read_manifest(paths.split_dir(benchmark))
-    return load_episodes(paths.dataset_dir(benchmark), manifest["train"])
+    return load_episodes(paths.dataset_dir(benchmark), manifest["train"], images=images)
 
 
 @task(name="features")

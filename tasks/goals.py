@@ -25,7 +25,6 @@ from tasks.evaluate import shard
 from tasks.runners import task_runner
 from tasks.tracking import stage_run, write_metrics
 
-EDITOR_SOURCES = ("ours", "turbo", "susie")
 # diffusers builds models on accelerate's meta device by patching torch globally: not thread-safe.
 _LOADING = threading.Lock()
 
@@ -40,9 +39,9 @@ def evaluation_specs(params: Params, source: str, seed: int) -> list:
     results' goals, the ablation benchmark and setting alone for the ablations' other sources and seeds."""
     main = source == params.evaluate.goal_source and seed == params.goals.seed
     benchmarks = params.evaluate.benchmarks if main else [params.ablations.benchmark]
-    settings = params.evaluate.settings if main else [params.ablations.setting]
     return [spec for benchmark in benchmarks
-            for spec in eval_specs(benchmark, params.benchmarks[benchmark].task_families, settings,
+            for spec in eval_specs(benchmark, params.benchmarks[benchmark].task_families,
+                                   params.settings_of(benchmark) if main else [params.ablations.setting],
                                    params.evaluate.trials_per_task, params.evaluate.seed_offset)]
 
 
@@ -60,8 +59,9 @@ def goals(params: Params, source: str, seed: int) -> dict:
         raise ValueError(f"goal source {source!r} is not in goals.sources {params.goals.sources}")
     name = f"{source}-{seed}"
     cache_dir = str(paths.goal_cache_dir() / name)
-    # Editors run in this process's threads (torch releases the GIL); the expert-based ones are cheap.
-    workers = params.evaluate.workers if source in EDITOR_SOURCES else 1
+    # Shards run in this process's threads: torch and MuJoCo release the GIL (expert rollouts for the gt
+    # goals ran 1.5x faster in two threads than in one, measured on this 2-core machine).
+    workers = params.evaluate.workers
     with stage_run(params, "goals", f"goals-{name}", tags={"source": source, "goal_seed": str(seed)}):
         episodes = episode_requests(evaluation_specs(params, source, seed), params.dataset.image_size)
         shards = shard(episodes, workers)

@@ -35,7 +35,7 @@ def pretrain(params: Params, backbone: str, benchmark: str) -> dict:
     with stage_run(params, "pretrain", f"pretrain-{backbone}-{benchmark}",
                    tags={"backbone": backbone, "benchmark": benchmark},
                    log_params={"pretrain": params.pretrain.model_dump()}):
-        episodes = train_episodes(benchmark)
+        episodes = train_episodes(benchmark, images=False)   # features are cached
         out = paths.policy_dir(benchmark, backbone, "base")
         result = train.pretrain(backbone, episodes, load_features(paths.features_dir(benchmark)), params.pretrain,
                                 out, seed=params.seed)
@@ -57,7 +57,7 @@ def finetune(params: Params, backbone: str, variant: str, benchmark: str) -> dic
     with stage_run(params, "finetune", f"finetune-{backbone}-{variant}-{benchmark}",
                    tags={"backbone": backbone, "variant": variant, "benchmark": benchmark},
                    log_params={"finetune": params.finetune.model_dump(), "variant": spec.model_dump()}):
-        episodes = train_episodes(benchmark)
+        episodes = train_episodes(benchmark, images=False)   # features are cached
         base_dir, out = paths.policy_dir(benchmark, backbone, "base"), paths.policy_dir(benchmark, backbone, variant)
         result = train.finetune(base_dir, spec, episodes, load_features(paths.features_dir(benchmark)),
                                 params.finetune, out, seed=params.seed)

@@ -24,7 +24,7 @@ def build_tables(params: Params) -> list[report.Table]:
     runs = report.load_evaluations(paths.METRICS / "evaluate")
     seed, source, ab = params.goals.seed, params.evaluate.goal_source, params.ablations
     tasks = params.benchmarks[ab.benchmark].task_families
-    tables = [report.main_results(runs, params.backbones, params.evaluate.policies, b, params.evaluate.settings,
+    tables = [report.main_results(runs, params.backbones, params.evaluate.policies, b, params.settings_of(b),
                                   params.benchmarks[b].task_families, source, seed)
               for b in params.evaluate.benchmarks]
     tables += [

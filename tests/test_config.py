@@ -58,6 +58,16 @@ def test_profiles_replace_the_benchmarks_mapping():
     assert smoke.editor.lora.rank == 32  # other sections still merge key by key
 
 
+def test_a_benchmark_may_narrow_the_evaluation_settings():
+    params = load_params(ROOT / "params.yaml")
+    assert params.settings_of("tabletop") == params.evaluate.settings == ["visual_matching", "variant_aggregation"]
+    assert params.settings_of("metaworld") == ["visual_matching"]
+    raw = copy.deepcopy(RAW)
+    raw["benchmarks"]["metaworld"]["settings"] = ["visual_match"]
+    with pytest.raises(ConfigError, match=r"benchmarks\.metaworld\.settings"):
+        validate_params(raw)
+
+
 def test_benchmark_names_are_checked():
     raw = deep_merge(RAW, {"benchmarks": {"tabletop": RAW["benchmarks"]["tabletop"], "simpler": {
         "task_families": ["x"], "episodes_per_task": 2}}})

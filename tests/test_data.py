@@ -32,6 +32,12 @@ def test_dataset_round_trip(demos, tmp_path):
         np.testing.assert_array_equal(written.actions, read.actions)
         np.testing.assert_array_equal(written.states, read.states)
         assert (written.instruction, written.task, written.seed) == (read.instruction, read.task, read.seed)
+    # without images (what the training stages read): the same numbers, no frames decoded
+    for written, read in zip([demos[1], demos[0]], load_episodes(root, [1, 0], images=False)):
+        assert read.images.size == 0 and len(read) == len(written)
+        np.testing.assert_array_equal(written.actions, read.actions)
+        np.testing.assert_array_equal(written.states, read.states)
+        assert (written.instruction, written.seed) == (read.instruction, read.seed)
 
 
 def test_demos_end_on_success_frame(demos):

@@ -107,14 +107,14 @@ def test_settings_share_the_task_but_not_the_look():
 
 
 @pytest.mark.parametrize("family", FAMILIES)
-def test_instructions_name_an_object_among_several(family):
+def test_instructions_name_the_scenes_objects(family):
     env = TabletopEnv(family)
     try:
         instructions = set()
         for seed in range(8):
             _, info = env.reset(seed=seed)
             task = env.task
-            assert len(task.names) >= 2 and len(set(task.names.values())) == len(task.names)
+            assert len(set(task.names.values())) == len(task.names) >= (1 if family == "pick" else 2)
             if task.target:
                 assert task.names[task.target] in info["instruction"]
             if family in ("drawer", "put_in_drawer"):
@@ -166,14 +166,12 @@ def run_misdirected(family: str, seed: int, **wrong) -> tuple[bool, bool]:
 
 
 def test_success_needs_the_instructed_object_and_drawer():
-    def another_object(task):
-        return next(slot for slot in task.names if slot != task.target)
-
     def other_drawer(task):
         return "left" if task.reference == "right" else "right"
 
     for seed in (2, 3):
-        assert run_misdirected("pick", seed, target=another_object) == (False, True)
+        swapped = {"target": lambda task: task.reference, "reference": lambda task: task.target}
+        assert run_misdirected("stack", seed, **swapped) == (False, True)       # the other cube on top
         assert run_misdirected("drawer", seed, reference=other_drawer) == (False, True)
 
 

@@ -111,12 +111,17 @@ def _to_uint8_images(column) -> np.ndarray:
     return (stacked.permute(0, 2, 3, 1) * 255.0).round().to(torch.uint8).numpy()
 
 
-def load_episodes(root: Path, episode_indices: list[int] | None = None) -> list[Episode]:
-    """Read episodes back from a LeRobot dataset as in-memory Episodes (the task family comes from the sidecar)."""
+def load_episodes(root: Path, episode_indices: list[int] | None = None, images: bool = True) -> list[Episode]:
+    """Read episodes back from a LeRobot dataset as in-memory Episodes (the task family comes from the sidecar).
+
+    `images=False` reads states, actions and instructions only (`Episode.images` is then empty): the training
+    stages read cached features, and decoding every PNG frame costs seconds per stage.
+    """
     dataset = open_dataset(root)
     families = json.loads((Path(root) / "meta" / "gift_episodes.json").read_text())
     hf = dataset.hf_dataset
-    episode_column = np.asarray(hf["episode_index"])
+    numeric = hf.select_columns(["episode_index", "task_index", STATE_KEY, ACTION_KEY]).with_format("numpy")
+    episode_column = np.asarray(numeric["episode_index"])
     tasks = dataset.meta.tasks
     if episode_indices is None:
         episode_indices = sorted(set(episode_column.tolist()))
@@ -125,14 +130,16 @@ def load_episodes(root: Path, episode_indices: list[int] | None = None) -> list[
         rows = np.flatnonzero(episode_column == index)
         if rows.size == 0:
             raise DatasetError(f"episode {index} not in dataset {root}")
-        part = hf.select(rows.tolist())
-        task_index = int(part[0]["task_index"])
-        instruction = tasks.index[tasks["task_index"] == task_index][0]
-        wrist = _to_uint8_images(part[WRIST_KEY]) if WRIST_KEY in part.column_names else None
+        values = numeric[rows]
+        instruction = tasks.index[tasks["task_index"] == int(values["task_index"][0])][0]
+        frames, wrist = np.empty((0,), np.uint8), None
+        if images:
+            part = hf.select(rows.tolist())
+            frames = _to_uint8_images(part[IMAGE_KEY])
+            wrist = _to_uint8_images(part[WRIST_KEY]) if WRIST_KEY in part.column_names else None
         episodes.append(Episode(
-            images=_to_uint8_images(part[IMAGE_KEY]),
-            states=np.stack([np.asarray(s, dtype=np.float32) for s in part[STATE_KEY]]),
-            actions=np.stack([np.asarray(a, dtype=np.float32) for a in part[ACTION_KEY]]),
+            images=frames, states=np.asarray(values[STATE_KEY], dtype=np.float32),
+            actions=np.asarray(values[ACTION_KEY], dtype=np.float32),
             instruction=instruction, task=families[index]["task"], success=True,
             seed=families[index]["seed"], wrist_images=wrist,
         ))

@@ -48,7 +48,7 @@ CAMERA = "corner2"
 CAMERA_POS = (0.75, 0.075, 0.7)      # lerobot's closer placement of corner2
 WRIST_CAMERA = "gripperPOV"
 STATE_DIM = 8                        # hand xyz, gripper opening, zero padding
-MAX_EPISODE_STEPS = 200
+MAX_EPISODE_STEPS = 150              # the experts need at most 92 (seeds 100000+, 4 tasks)
 
 class MetaWorldEnv(gym.Env):
     """One Meta-World task with image + state observations and 7-D actions."""

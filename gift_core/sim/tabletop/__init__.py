@@ -2,15 +2,19 @@
 
 Scene: a table (top at z = 0) seen by a fixed oblique third-person camera ("front", from the
 front and above) and, optionally, a wrist camera. A parallel gripper (a free body welded to a
-mocap target, two slide fingers) works over a 0.45 x 0.45 m area holding 4 cm cubes and 6 cm
-cans in red / green / blue / yellow, a plate, a towel, a basket and a two-drawer cabinet; each
-family's scene holds only what it needs. Simple geoms only (boxes, cylinders, capsules, planes),
+mocap target, two slide fingers opening 9 cm) works over a 0.45 x 0.45 m area holding 4 cm cubes
+and 6 cm cans in red / green / blue / yellow (one colour per object), a plate, a towel, a basket
+and a two-drawer cabinet; each family's scene holds only what it needs. Objects and fixtures stand
+on a jittered grid of slots (6 on the open table, 3 before the cabinet), as SIMPLER's episodes
+draw from a few layouts. Simple geoms only (boxes, cylinders, capsules, planes),
 one light without shadows, no multisampling, no reflections: a rendered step costs a few ms.
 
 Families: pick, move_near, drawer (open or close, left or right), put_in_drawer, stack,
-put_on (plate or towel), put_in_basket. Instructions name objects by colour and shape, and
-every scene holds several objects, so the instruction matters. Success is read from the
-simulator state, and ends the episode (terminated); `max_episode_steps` = 120 truncates.
+put_on (plate or towel), put_in_basket. Instructions name objects by colour and shape. As in
+SIMPLER, a scene holds the objects its task is about: pick one, move_near and stack two (the
+instruction says which one moves), drawer two bystanders, the other families three. Success is
+read from the simulator state, and ends the episode (terminated); `max_episode_steps` = 120
+truncates.
 
 Action (7,), in [-1, 1], at 10 Hz: (dx, dy, dz) x 0.02 m, (droll, dpitch, dyaw) x 0.1 rad
 applied to the gripper target each step (roll / pitch within +-0.35 rad, yaw within +-pi/2),

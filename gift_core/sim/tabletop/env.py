@@ -22,7 +22,7 @@ WORKSPACE_LOW = np.array([-0.32, -0.32, scene.FINGERTIP_BELOW_GRIP + 0.001])
 WORKSPACE_HIGH = np.array([0.32, 0.32, 0.3])
 RPY_LIMIT = np.array([0.35, 0.35, np.pi / 2])
 STATE_LOW = (-0.5, -0.5, -0.1, -np.pi, -np.pi, -np.pi, 0.0)
-STATE_HIGH = (0.5, 0.5, 0.5, np.pi, np.pi, np.pi, 0.08)
+STATE_HIGH = (0.5, 0.5, 0.5, np.pi, np.pi, np.pi, 2 * scene.FINGER_OPEN + 0.01)
 LEASH = 0.04                 # the mocap target never runs further than this ahead of the hand
 
 FOOTPRINT = {"cube": 0.029, "can": scene.CAN_RADIUS, "plate": scene.PLATE_RADIUS, "towel": 0.092,
@@ -30,6 +30,12 @@ FOOTPRINT = {"cube": 0.029, "can": scene.CAN_RADIUS, "plate": scene.PLATE_RADIUS
 CLEARANCE = 0.035            # free space between footprints, room for the open fingers
 OPEN_REGION = ((-0.22, 0.22), (-0.2, 0.16))
 CABINET_REGION = ((-0.22, 0.22), (-0.26, -0.14))
+# Objects and fixtures stand on a grid of slots, jittered, as SIMPLER's episodes draw from a few layouts:
+# which slot holds the named object varies, but a policy need not regress a continuous position.
+OPEN_SLOTS = [(x, y) for y in (-0.13, 0.07) for x in (-0.17, 0.0, 0.17)]
+CABINET_SLOTS = [(x, -0.2) for x in (-0.17, 0.0, 0.17)]
+SLOT_JITTER = 0.01
+CUBE_YAW = 0.3               # cubes stand turned by up to this much (radians)
 
 
 def quat_from_rpy(rpy: np.ndarray) -> np.ndarray:
@@ -42,6 +48,19 @@ def quat_from_rpy(rpy: np.ndarray) -> np.ndarray:
 def rpy_from_mat(mat: np.ndarray) -> np.ndarray:
     r = mat.reshape(3, 3)
     return np.array([np.arctan2(r[2, 1], r[2, 2]), -np.arcsin(np.clip(r[2, 0], -1, 1)), np.arctan2(r[1, 0], r[0, 0])])
+
+
+def sample_slots(radii: list[float], slots: list[tuple[float, float]], rng: np.random.Generator) -> list[np.ndarray]:
+    """Distinct slots, each jittered by up to SLOT_JITTER, whose footprints keep CLEARANCE from each other."""
+    if len(radii) > len(slots):
+        raise ValueError(f"{len(radii)} footprints do not fit {len(slots)} slots")
+    for _ in range(200):
+        chosen = rng.permutation(len(slots))[:len(radii)]
+        centres = [np.asarray(slots[i]) + rng.uniform(-SLOT_JITTER, SLOT_JITTER, 2) for i in chosen]
+        if all(np.linalg.norm(centres[i] - centres[j]) > radii[i] + radii[j] + CLEARANCE
+               for i in range(len(radii)) for j in range(i)):
+            return centres
+    raise RuntimeError(f"cannot place footprints {radii} on slots {slots}")
 
 
 def sample_positions(radii: list[float], region, rng: np.random.Generator,
@@ -224,15 +243,15 @@ class TabletopEnv(gym.Env):
         self.data.qpos[adr:adr + 7] = [*pos, *quat]
 
     def _place_scene(self, rng: np.random.Generator, look: np.random.Generator) -> None:
-        """Random non-overlapping positions: fixtures, then objects, then (variant) distractors."""
+        """Fixtures and objects on jittered slots; (variant) distractors anywhere free in the region."""
         layout = self.family.layout
         items = [name for name in ("basket", "towel", "plate") if getattr(layout, name)] + list(layout.objects)
-        region = CABINET_REGION if layout.cabinet else OPEN_REGION
+        region, slots = (CABINET_REGION, CABINET_SLOTS) if layout.cabinet else (OPEN_REGION, OPEN_SLOTS)
         radii = [FOOTPRINT[shape_of(name)] for name in items]
-        positions = sample_positions(radii, region, rng)
+        positions = sample_slots(radii, slots, rng)
         while not well_posed(self.task, dict(zip(items, positions))):
-            positions = sample_positions(radii, region, rng)
-        yaws = [rng.uniform(-0.5, 0.5) if shape_of(name) == "cube" else rng.uniform(-np.pi, np.pi) for name in items]
+            positions = sample_slots(radii, slots, rng)
+        yaws = [rng.uniform(-CUBE_YAW, CUBE_YAW) if shape_of(name) == "cube" else rng.uniform(-np.pi, np.pi) for name in items]
         distractors = [d for d in scene.DISTRACTORS if self.variant and look.random() < 0.7]
         extra = sample_positions([FOOTPRINT[d] for d in distractors], region, look, list(zip(positions, radii)))
         for name, xy, yaw in zip(items + distractors, positions + extra, yaws + [0.0] * len(extra)):

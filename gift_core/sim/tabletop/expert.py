@@ -120,6 +120,7 @@ def _near_spot(env: TabletopEnv, slot: str, reference: str) -> np.ndarray:
     """A free spot NEAR_OFFSET from the reference, on the side the object comes from if possible."""
     ref, start = env.object_pos(reference), env.object_pos(slot)
     others = [s for s in env.family.layout.objects if s not in (slot, reference)]
+    others += list(scene.DISTRACTORS) if env.variant else []   # parked ones lie far off the table
     base = np.arctan2(*(start - ref)[1::-1])
     for delta in np.linspace(0, np.pi, 7)[:, None] * [1, -1]:
         for angle in base + delta:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 # Gripper geometry (metres). The grip site is the hand origin, between the fingers.
-FINGER_OPEN = 0.035          # per-finger travel: inner gap is 2 * q
+FINGER_OPEN = 0.045          # per-finger travel: inner gap is 2 * q (9 cm around a 4 cm cube)
 FINGER_HALF = (0.006, 0.012, 0.037)
 FINGERTIP_BELOW_GRIP = 0.015
 

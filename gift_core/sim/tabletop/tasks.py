@@ -13,7 +13,11 @@ from gift_core.sim.tabletop.scene import SceneLayout, shape_of
 if TYPE_CHECKING:
     from gift_core.sim.tabletop.env import TabletopEnv
 
-FOUR = ("cube0", "cube1", "can0", "can1")
+# What each scene holds, as SIMPLER's tasks: pick has one object, move_near and stack two (the
+# instruction says which one moves), the paper-profile families three. Variant aggregation adds distractors.
+ONE = ("cube0",)
+CUBE_AND_CAN = ("cube0", "can0")
+TWO_CUBES = ("cube0", "cube1")
 THREE = ("cube0", "cube1", "can0")
 
 
@@ -25,15 +29,15 @@ class Family:
 
 
 FAMILIES: dict[str, Family] = {f.name: f for f in [
-    Family("pick", SceneLayout(FOUR),
+    Family("pick", SceneLayout(ONE),
            ("pick up the {x}", "grasp the {x} and lift it", "lift the {x} off the table")),
-    Family("move_near", SceneLayout(FOUR),
+    Family("move_near", SceneLayout(CUBE_AND_CAN),
            ("move the {x} near the {y}", "place the {x} next to the {y}", "put the {x} close to the {y}")),
-    Family("drawer", SceneLayout(("cube0", "can0"), cabinet=True),
+    Family("drawer", SceneLayout(CUBE_AND_CAN, cabinet=True),
            ("{verb} the {side} drawer", "{verb} the {side} drawer of the cabinet")),
     Family("put_in_drawer", SceneLayout(THREE, cabinet=True),
            ("open the {side} drawer and put the {x} in it", "open the {side} drawer and place the {x} inside")),
-    Family("stack", SceneLayout(FOUR),
+    Family("stack", SceneLayout(TWO_CUBES),
            ("stack the {x} on the {y}", "put the {x} on top of the {y}", "place the {x} onto the {y}")),
     Family("put_on", SceneLayout(THREE, plate=True, towel=True),
            ("put the {x} on the {y}", "place the {x} onto the {y}", "move the {x} onto the {y}")),
@@ -55,23 +59,19 @@ class TaskInstance:
 
 
 def sample_colors(layout: SceneLayout, rng: np.random.Generator) -> dict[str, str]:
-    """Distinct colours within each shape, so "the red cube" names exactly one object."""
+    """A distinct colour per object, so "the red cube" names exactly one object by colour alone."""
     colors = list(scene.COLORS)
-    by_shape: dict[str, list[str]] = {}
-    for slot in layout.objects:
-        by_shape.setdefault(shape_of(slot), []).append(slot)
-    assignment = {}
-    for slots in by_shape.values():
-        for slot, idx in zip(slots, rng.choice(len(colors), size=len(slots), replace=False)):
-            assignment[slot] = colors[idx]
-    return assignment
+    if len(layout.objects) > len(colors):
+        raise ValueError(f"{len(layout.objects)} objects but only {len(colors)} colours")
+    return {slot: colors[i] for slot, i in zip(layout.objects, rng.permutation(len(colors)))}
 
 
 def sample_task(family: Family, colors: dict[str, str], rng: np.random.Generator) -> TaskInstance:
     names = {slot: f"{colors[slot]} {shape_of(slot)}" for slot in family.layout.objects}
     template = family.templates[rng.integers(len(family.templates))]
     slots = list(family.layout.objects)
-    x, y = (slots[i] for i in rng.choice(len(slots), size=2, replace=False))
+    order = rng.permutation(len(slots))
+    x, y = slots[order[0]], slots[order[-1]]      # y (the reference) is only read when the scene has two
     task = TaskInstance(family.name, "", target=x, names=names)
     if family.name in ("move_near", "stack"):
         task.reference = y
