@@ -50,6 +50,11 @@ def rpy_from_mat(mat: np.ndarray) -> np.ndarray:
     return np.array([np.arctan2(r[2, 1], r[2, 2]), -np.arcsin(np.clip(r[2, 0], -1, 1)), np.arctan2(r[1, 0], r[0, 0])])
 
 
+def clear_of(xy: np.ndarray, radius: float, placed) -> bool:
+    """Whether a footprint at `xy` keeps CLEARANCE from every placed (centre, radius) one."""
+    return all(np.linalg.norm(xy - p) > radius + r + CLEARANCE for p, r in placed)
+
+
 def sample_slots(radii: list[float], slots: list[tuple[float, float]], rng: np.random.Generator) -> list[np.ndarray]:
     """Distinct slots, each jittered by up to SLOT_JITTER, whose footprints keep CLEARANCE from each other."""
     if len(radii) > len(slots):
@@ -57,8 +62,7 @@ def sample_slots(radii: list[float], slots: list[tuple[float, float]], rng: np.r
     for _ in range(200):
         chosen = rng.permutation(len(slots))[:len(radii)]
         centres = [np.asarray(slots[i]) + rng.uniform(-SLOT_JITTER, SLOT_JITTER, 2) for i in chosen]
-        if all(np.linalg.norm(centres[i] - centres[j]) > radii[i] + radii[j] + CLEARANCE
-               for i in range(len(radii)) for j in range(i)):
+        if all(clear_of(centres[i], radii[i], zip(centres[:i], radii[:i])) for i in range(len(radii))):
             return centres
     raise RuntimeError(f"cannot place footprints {radii} on slots {slots}")
 
@@ -73,7 +77,7 @@ def sample_positions(radii: list[float], region, rng: np.random.Generator,
         for radius in radii:
             for _ in range(200):
                 xy = np.array([rng.uniform(x_lo, x_hi), rng.uniform(y_lo, y_hi)])
-                if all(np.linalg.norm(xy - p) > radius + r + CLEARANCE for p, r in placed):
+                if clear_of(xy, radius, placed):
                     placed.append((xy, radius))
                     break
             else:
