@@ -76,9 +76,19 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
             "wall_seconds": time.perf_counter() - started,
             "settings": {s: setting_metrics([r for r in summary["records"] if r["setting"] == s], s)
                          for s in settings},
+            "episodes": episode_records(summary["records"]),
         }
         write_metrics(paths.metrics_path("evaluate", name), metrics)
         return {s: m["success_mean"] for s, m in metrics["settings"].items()}
+
+
+EPISODE_FIELDS = ("task", "setting", "seed", "success", "length")
+
+
+def episode_records(records: list[dict]) -> list[dict]:
+    """The per-episode results (paired across policies by (setting, task, seed)), sorted."""
+    rows = [{field: r[field] for field in EPISODE_FIELDS} for r in records]
+    return sorted(rows, key=lambda r: (r["setting"], r["task"], r["seed"]))
 
 
 def setting_metrics(records: list[dict], setting: str) -> dict:
