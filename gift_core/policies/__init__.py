@@ -30,10 +30,15 @@ def make_policy(name: str, **fields) -> MiniVLA:
 
 
 def load_policy(directory: str | Path) -> MiniVLA:
-    """Load any registered policy saved with `save_pretrained` (the family is read from config.json)."""
+    """Load any registered policy saved with `save_pretrained` (the family is read from config.json);
+    a lerobot checkpoint (smolvla, gift_smolvla) loads as a LeRobotVLA."""
     config_path = Path(directory) / CONFIG_NAME
     if not config_path.exists():
         raise FileNotFoundError(f"no policy at {directory} (missing {CONFIG_NAME})")
+    from gift_core.policies.lerobot_family import LeRobotVLA, is_lerobot_checkpoint
+
+    if is_lerobot_checkpoint(directory):
+        return LeRobotVLA.from_pretrained(directory)
     return policy_class(json.loads(config_path.read_text())["type"]).from_pretrained(directory)
 
 
