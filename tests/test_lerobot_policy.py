@@ -1,0 +1,200 @@
+"""GIFT on lerobot's real SmolVLAPolicy, built tiny and offline (lerobot_policy_gift, gift_core.policies.lerobot_family).
+
+The base is lerobot's own class on a tiny SmolVLM folder written by code; the demos are written by the
+project's make_dataset code (record_demos + write_dataset)."""
+
+import functools
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+from torch.utils.checkpoint import checkpoint
+
+from gift_core.data.dataset import write_dataset
+from gift_core.data.record import record_demos
+from gift_core.evaluate import rollout
+from gift_core.policies import load_policy
+from gift_core.policies.contract import PolicyContract
+from gift_core.policies.lerobot_family import LeRobotVLA, build_base, convert_to_gift
+from gift_core.sim.base import EpisodeSpec
+from gift_core.sim.registry import make_env
+
+torch.set_num_threads(1)
+REPO = Path(__file__).resolve().parent.parent
+IMAGE_SIZE = 64
+
+
+@pytest.fixture(scope="module")
+def dataset_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("lerobot") / "tabletop"
+    episodes = list(record_demos("tabletop", ["pick"], setting="visual_matching", episodes_per_task=2,
+                                 image_size=IMAGE_SIZE, seed=0))
+    write_dataset(episodes, root, repo_id="gift/tabletop", image_size=IMAGE_SIZE, state_dim=episodes[0].states.shape[1])
+    return root
+
+
+@pytest.fixture(scope="module")
+def base_dir(dataset_root):
+    torch.manual_seed(0)
+    base = build_base("smolvla", "scratch", dataset_root, dataset_root.parent / "tiny-smolvlm")
+    return base.save_pretrained(dataset_root.parent / "base")
+
+
+@pytest.fixture(scope="module")
+def gift_dir(base_dir):
+    convert_to_gift(base_dir, base_dir.parent / "gift")
+    return base_dir.parent / "gift"
+
+
+@pytest.fixture(scope="module")
+def scene():
+    env = make_env("tabletop", "pick", "visual_matching", IMAGE_SIZE)
+    obs, info = env.reset(seed=7)
+    goal, _ = env.reset(seed=8)      # another scene's frame: a goal that differs from the observation
+    env.close()
+    return obs, info["instruction"], goal["image"]
+
+
+def actions(policy, obs, instruction, goal=None, steps=8, seed=3):
+    policy.eval().reset_episode(instruction, goal, seed=seed)
+    return np.stack([policy.act(obs) for _ in range(steps)])
+
+
+def trained_looking(policy):
+    """ZeroConv moved off zero, as after fine-tuning."""
+    torch.manual_seed(1)
+    torch.nn.init.normal_(policy.module.model.gift.zero_conv.weight, std=0.5)
+    return policy
+
+
+def test_the_families_implement_the_contract(base_dir, gift_dir):
+    from gift_core.policies import make_policy
+
+    for policy in (load_policy(base_dir), load_policy(gift_dir), make_policy("mini-pi0")):
+        assert isinstance(policy, PolicyContract)
+    assert type(load_policy(gift_dir).module).__name__ == "GiftSmolVLAPolicy"
+    assert type(load_policy(base_dir).module).__name__ == "SmolVLAPolicy"
+
+
+def test_gift_acts_bit_identically_to_its_base_with_zeroconv_at_zero(base_dir, gift_dir, scene):
+    obs, instruction, goal = scene
+    base = actions(LeRobotVLA.from_pretrained(base_dir), obs, instruction)
+    assert np.array_equal(base, actions(LeRobotVLA.from_pretrained(gift_dir), obs, instruction, goal))
+    lora = convert_to_gift(base_dir, lora_rank=4)      # LoRA's B starts at zero too
+    assert np.array_equal(base, actions(lora, obs, instruction, goal))
+    moved = trained_looking(LeRobotVLA.from_pretrained(gift_dir))
+    assert not np.array_equal(base, actions(moved, obs, instruction, goal))
+
+
+def test_goal_image_is_encoded_once_per_episode(gift_dir, base_dir, scene):
+    obs, instruction, goal = scene
+    calls = {}
+    for name, directory, goal in (("base", base_dir, None), ("gift", gift_dir, goal)):
+        policy = LeRobotVLA.from_pretrained(directory)
+        vision = policy.module.model.vlm_with_expert.get_vlm_model().vision_model
+        counter = []
+        vision.register_forward_hook(lambda *args: counter.append(1))
+        actions(policy, obs, instruction, goal, steps=12)   # 3 chunks of 4 executed steps
+        calls[name] = len(counter)
+    assert calls == {"base": 3, "gift": 3 + 1}
+
+
+def training_batch(policy, dataset_root, size=2):
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from torch.utils.data import default_collate
+
+    dataset = LeRobotDataset("gift/tabletop", root=dataset_root,
+                             delta_timestamps=resolve_delta_timestamps(policy.config, LeRobotDataset(
+                                 "gift/tabletop", root=dataset_root).meta))
+    return policy.preprocessor(default_collate([dataset[i] for i in range(size)]))
+
+
+def test_training_goal_is_the_episodes_last_frame_and_survives_checkpointing(gift_dir, dataset_root):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    policy = trained_looking(LeRobotVLA.from_pretrained(gift_dir)).train()
+    batch = training_batch(policy, dataset_root)
+    frames = LeRobotDataset("gift/tabletop", root=dataset_root)
+    last = frames.meta.episodes[0]["dataset_to_index"] - 1
+    assert torch.equal(batch["observation.image"][0, 1], frames[last]["observation.image"])
+    assert torch.equal(batch["observation.image"][1, 0], frames[1]["observation.image"])
+
+    def zero_conv_grad():
+        policy.module.zero_grad()
+        policy.compute_loss(batch, torch.Generator().manual_seed(0)).backward()
+        return policy.module.model.gift.zero_conv.weight.grad.clone()
+
+    plain = zero_conv_grad()
+    model = policy.module.model
+    model.embed_prefix = functools.partial(checkpoint, model.embed_prefix, use_reentrant=False)
+    assert plain.abs().sum() > 0
+    assert torch.allclose(zero_conv_grad(), plain)   # the re-run in backward carried the goal tag
+
+
+EXPERT = ("model.vlm_with_expert.lm_expert.", "model.action_in_proj.", "model.action_out_proj.",
+          "model.action_time_mlp_in.", "model.action_time_mlp_out.")
+
+
+@pytest.mark.parametrize("lora_rank", [0, 4])
+def test_exactly_the_gift_parameters_are_trainable(base_dir, lora_rank):
+    policy = convert_to_gift(base_dir, lora_rank=lora_rank)
+    trainable = {n for n, p in policy.module.named_parameters() if p.requires_grad}
+    gift = {n for n in trainable if n.startswith("model.gift.")}
+    lora = {n for n in trainable if "lora_" in n}
+    assert gift == {f"model.gift.{m}" for m in ("zero_conv.weight", "zero_conv.bias",
+                                                  "proj_g.modality_projection.proj.weight")}
+    assert all(n.startswith(EXPERT) for n in trainable - gift - lora)
+    assert {n for n, _ in policy.module.named_parameters() if n.startswith(EXPERT)} <= trainable
+    assert bool(lora) == bool(lora_rank)
+    assert all(".text_model." in n and ("q_proj" in n or "v_proj" in n) for n in lora)
+    groups = policy.gift_parameter_groups()
+    assert sum(len(g) for g in groups.values()) == len(trainable)
+
+
+def test_save_load_round_trip_and_loud_failures(gift_dir, scene, tmp_path):
+    obs, instruction, goal = scene
+    policy = trained_looking(LeRobotVLA.from_pretrained(gift_dir))
+    saved = policy.save_pretrained(tmp_path / "saved")
+    loaded = LeRobotVLA.from_pretrained(saved)
+    for (name, a), (_, b) in zip(policy.module.state_dict().items(), loaded.module.state_dict().items()):
+        assert torch.equal(a, b), name
+    assert np.array_equal(actions(policy, obs, instruction, goal), actions(loaded, obs, instruction, goal))
+
+    weights = load_file(saved / "model.safetensors")
+    for broken, message in ((lambda w: w.pop("model.gift.zero_conv.bias"), "Missing key"),
+                            (lambda w: w.update({"model.gift.zero_conv.weight": torch.zeros(3, 3)}), "size mismatch")):
+        damaged = dict(weights)
+        broken(damaged)
+        save_file(damaged, str(saved / "model.safetensors"))
+        with pytest.raises(RuntimeError, match=message):
+            LeRobotVLA.from_pretrained(saved)
+
+
+def test_gift_and_base_rollouts_in_the_tabletop(base_dir, gift_dir, scene):
+    spec = EpisodeSpec("tabletop", "pick", "visual_matching", 7)
+    for directory, goal in ((base_dir, None), (gift_dir, scene[2])):
+        result = rollout(load_policy(directory), spec, goal, image_size=IMAGE_SIZE, max_steps=8)
+        assert result.length == 8 and result.policy_seconds > 0
+
+
+@pytest.mark.slow
+def test_lerobot_train_trains_gift_for_two_steps(base_dir, dataset_root, tmp_path):
+    """~35 s: lerobot's own training script, finding the plugin by itself (PYTHONPATH = repo root)."""
+    out = tmp_path / "train"
+    command = [sys.executable, "-m", "lerobot.scripts.lerobot_train", "--policy.type=gift_smolvla",
+               f"--policy.pretrained_path={base_dir}", f"--policy.vlm_model_name={dataset_root.parent / 'tiny-smolvlm'}",
+               "--policy.resize_imgs_with_padding=[64,64]", "--policy.num_vlm_layers=2", "--policy.chunk_size=8",
+               "--policy.n_action_steps=4", "--policy.device=cpu", "--policy.push_to_hub=false",
+               "--dataset.repo_id=gift/tabletop", f"--dataset.root={dataset_root}", "--steps=2", "--batch_size=2",
+               "--num_workers=0", f"--output_dir={out}", "--save_freq=2", "--eval_freq=0", "--wandb.enable=false"]
+    env = {**os.environ, "PYTHONPATH": str(REPO), "HF_HUB_OFFLINE": "1"}
+    done = subprocess.run(command, env=env, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    trained = LeRobotVLA.from_pretrained(out / "checkpoints" / "last" / "pretrained_model")
+    assert trained.is_gift and trained.module.model.gift.zero_conv.weight.abs().sum() > 0
