@@ -170,6 +170,8 @@ class Params(Section):
     benchmarks: dict[str, BenchmarkParams] = Field(min_length=1)
     encoders: EncoderParams
     backbones: list[str] = Field(min_length=1)
+    # starting weights per backbone: "scratch" (the default), a hub id or a local folder (lerobot backbones)
+    backbone_init: dict[str, str] = {}
     pretrain: TrainParams
     finetune: FinetuneParams
     variants: dict[str, VariantParams]
@@ -212,9 +214,18 @@ class Params(Section):
             raise ValueError(f"goals.sources: {missing} are evaluated but not generated")
         if self.ablations.backbone not in self.backbones:
             raise ValueError(f"ablations.backbone: {self.ablations.backbone!r} is not in backbones {self.backbones}")
+        for backbone, init in self.backbone_init.items():
+            if backbone not in self.backbones:
+                raise ValueError(f"backbone_init: {backbone!r} is not in backbones {self.backbones}")
+            if backbone.startswith("mini-") and init != "scratch":
+                raise ValueError(f"backbone_init.{backbone}: the mini families start from scratch, got {init!r}")
         if self.editor.turbo_steps > self.editor.steps:
             raise ValueError("editor.turbo_steps: must not exceed editor.steps")
         return self
+
+    def init_of(self, backbone: str) -> str:
+        """Where `backbone`'s weights start: "scratch", a hub id or a local folder."""
+        return self.backbone_init.get(backbone, "scratch")
 
     def settings_of(self, benchmark: str) -> list[str]:
         """The settings `benchmark` is evaluated in: its own `settings`, else evaluate.settings."""

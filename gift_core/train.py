@@ -1,4 +1,6 @@
-"""Training on cached features: `pretrain` (base policy, no goals) and `finetune` (GIFT or baseline).
+"""Training: `pretrain` (base policy, no goals) and `finetune` (GIFT or baseline), on cached features for
+the mini families and on images through lerobot's own dataset and processors for the lerobot families
+(`pretrain_lerobot`, `finetune_lerobot`).
 
 Both run the same loop (`fit`): AdamW at a constant learning rate, a seeded batch order per epoch, seeded
 head noise, and atomic, resumable checkpoints (`checkpoint-<step>/`, written to a temp folder and renamed).
@@ -100,7 +102,7 @@ def save_checkpoint(out_dir: Path, policy: MiniVLA, optimizer: torch.optim.Optim
 
 def load_checkpoint(checkpoint: Path, policy: MiniVLA, optimizer: torch.optim.Optimizer,
                     noise: torch.Generator) -> tuple[int, list[float]]:
-    load_model(policy, str(checkpoint / WEIGHTS_NAME))
+    load_model(getattr(policy, "module", policy), str(checkpoint / WEIGHTS_NAME))   # a LeRobotVLA's module
     state = torch.load(checkpoint / TRAINER_STATE, weights_only=True)
     optimizer.load_state_dict(state["optimizer"])
     noise.set_state(state["noise"])
@@ -196,3 +198,60 @@ def finetune(base_dir: str | Path, variant: VariantParams, episodes: list[Episod
     return fit(policy, trainable, data, epochs=params.epochs, batch_size=params.batch_size, lr=params.lr,
                out_dir=out_dir, use_goals=variant.goal, seed=seed, checkpoint_every=params.checkpoint_every,
                stop_after=stop_after, progress=progress)
+
+
+class LeRobotFrames:
+    """Every frame of a LeRobot dataset's `episodes`, read by lerobot's LeRobotDataset with the policy config's
+    delta indices (the action chunk; for GIFT also the episode's last frame, the goal) and put through the
+    policy's preprocessor: what a real VLA trains on. Same `batch` interface as FrameDataset."""
+
+    def __init__(self, root: str | Path, episodes: list[int], policy) -> None:
+        from lerobot.datasets.factory import resolve_delta_timestamps
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+        repo_id = f"gift/{Path(root).name}"
+        delta = resolve_delta_timestamps(policy.config, LeRobotDatasetMetadata(repo_id, root=root))
+        self.dataset = LeRobotDataset(repo_id, root=root, episodes=sorted(episodes), delta_timestamps=delta)
+        self.preprocessor = policy.preprocessor
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def batch(self, index: torch.Tensor, use_goals: bool) -> dict:
+        from torch.utils.data import default_collate
+
+        return self.preprocessor(default_collate([self.dataset[i] for i in index.tolist()]))
+
+
+def pretrain_lerobot(backbone: str, init: str, dataset_root: str | Path, episodes: list[int], params: TrainParams,
+                     out_dir: str | Path, seed: int = 0, stop_after: int | None = None,
+                     progress: bool = True) -> TrainResult:
+    """The base policy of a lerobot backbone from `init` (scratch: a tiny VLM written into out_dir/tiny-vlm,
+    trained whole; a checkpoint: lerobot's default fine-tuning set), trained on the benchmark's demos."""
+    from gift_core.policies.lerobot_family import SCRATCH_TRAIN_FIELDS, build_base
+
+    torch.manual_seed(seed)
+    fields = SCRATCH_TRAIN_FIELDS if init == "scratch" else {}
+    policy = build_base(backbone, init, dataset_root, Path(out_dir) / "tiny-vlm", fields)
+    trainable = [p for p in policy.parameters() if p.requires_grad]
+    return fit(policy, trainable, LeRobotFrames(dataset_root, episodes, policy), epochs=params.epochs,
+               batch_size=params.batch_size, lr=params.lr, out_dir=out_dir, use_goals=False, seed=seed,
+               checkpoint_every=params.checkpoint_every, stop_after=stop_after, progress=progress)
+
+
+def finetune_lerobot(base_dir: str | Path, variant: VariantParams, dataset_root: str | Path, episodes: list[int],
+                     params: TrainParams, out_dir: str | Path, seed: int = 0, stop_after: int | None = None,
+                     progress: bool = True) -> TrainResult:
+    """GIFT (the plugin's gift_<type> class converted from the base) or the baseline continuation of a lerobot
+    base policy: Proj_g, ZeroConv and the action expert trained; goals are each episode's last frame."""
+    from gift_core.policies.lerobot_family import LeRobotVLA, convert_to_gift
+
+    if variant.injection != "zeroconv" or not variant.use_language:
+        raise ValueError("lerobot backbones offer the zeroconv injection with language only; got "
+                         f"injection={variant.injection!r}, use_language={variant.use_language}")
+    policy = (convert_to_gift(base_dir, semantic_contrast=variant.semantic_contrast) if variant.goal
+              else LeRobotVLA.from_pretrained(base_dir))
+    trainable = policy.freeze_for_finetune()
+    return fit(policy, trainable, LeRobotFrames(dataset_root, episodes, policy), epochs=params.epochs,
+               batch_size=params.batch_size, lr=params.lr, out_dir=out_dir, use_goals=variant.goal, seed=seed,
+               checkpoint_every=params.checkpoint_every, stop_after=stop_after, progress=progress)

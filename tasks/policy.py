@@ -10,7 +10,9 @@ from prefect import task
 from gift_core import paths, train
 from gift_core.config import Params, benchmark_spec
 from gift_core.features import load_features
+from gift_core.data.split import read_manifest
 from gift_core.policies import load_policy
+from gift_core.policies.lerobot_family import LEROBOT_BACKBONES
 from tasks.features import train_episodes
 from tasks.tracking import stage_run, write_metrics
 
@@ -29,16 +31,24 @@ def _log_losses(losses: list[float]) -> None:
         mlflow.log_metric("loss", losses[step], step=step)
 
 
+def _train_split(benchmark: str) -> list[int]:
+    return read_manifest(paths.split_dir(benchmark))["train"]
+
+
 @task(name="pretrain")
 def pretrain(params: Params, backbone: str, benchmark: str) -> dict:
     benchmark_spec(params, benchmark)
     with stage_run(params, "pretrain", f"pretrain-{backbone}-{benchmark}",
                    tags={"backbone": backbone, "benchmark": benchmark},
                    log_params={"pretrain": params.pretrain.model_dump()}):
-        episodes = train_episodes(benchmark, images=False)   # features are cached
         out = paths.policy_dir(benchmark, backbone, "base")
-        result = train.pretrain(backbone, episodes, load_features(paths.features_dir(benchmark)), params.pretrain,
-                                out, seed=params.seed)
+        if backbone in LEROBOT_BACKBONES:   # images through lerobot's dataset
+            result = train.pretrain_lerobot(backbone, params.init_of(backbone), paths.dataset_dir(benchmark),
+                                            _train_split(benchmark), params.pretrain, out, seed=params.seed)
+        else:
+            episodes = train_episodes(benchmark, images=False)   # features are cached
+            result = train.pretrain(backbone, episodes, load_features(paths.features_dir(benchmark)),
+                                    params.pretrain, out, seed=params.seed)
         _log_losses(result.losses)
         _write_loss_curve(paths.METRICS / "pretrain" / f"{benchmark}-{backbone}-loss.csv", result.losses)
         policy = load_policy(out)
@@ -57,10 +67,14 @@ def finetune(params: Params, backbone: str, variant: str, benchmark: str) -> dic
     with stage_run(params, "finetune", f"finetune-{backbone}-{variant}-{benchmark}",
                    tags={"backbone": backbone, "variant": variant, "benchmark": benchmark},
                    log_params={"finetune": params.finetune.model_dump(), "variant": spec.model_dump()}):
-        episodes = train_episodes(benchmark, images=False)   # features are cached
         base_dir, out = paths.policy_dir(benchmark, backbone, "base"), paths.policy_dir(benchmark, backbone, variant)
-        result = train.finetune(base_dir, spec, episodes, load_features(paths.features_dir(benchmark)),
-                                params.finetune, out, seed=params.seed)
+        if backbone in LEROBOT_BACKBONES:
+            result = train.finetune_lerobot(base_dir, spec, paths.dataset_dir(benchmark), _train_split(benchmark),
+                                            params.finetune, out, seed=params.seed)
+        else:
+            episodes = train_episodes(benchmark, images=False)   # features are cached
+            result = train.finetune(base_dir, spec, episodes, load_features(paths.features_dir(benchmark)),
+                                    params.finetune, out, seed=params.seed)
         _log_losses(result.losses)
         base, tuned = load_policy(base_dir), load_policy(out)
         params_base = sum(p.numel() for p in base.parameters())

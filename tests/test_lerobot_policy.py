@@ -4,6 +4,7 @@ The base is lerobot's own class on a tiny SmolVLM folder written by code; the de
 project's make_dataset code (record_demos + write_dataset)."""
 
 import functools
+import json
 import os
 import subprocess
 import sys
@@ -198,3 +199,37 @@ def test_lerobot_train_trains_gift_for_two_steps(base_dir, dataset_root, tmp_pat
     assert done.returncode == 0, done.stderr[-3000:]
     trained = LeRobotVLA.from_pretrained(out / "checkpoints" / "last" / "pretrained_model")
     assert trained.is_gift and trained.module.model.gift.zero_conv.weight.abs().sum() > 0
+
+
+@pytest.mark.slow
+def test_stage_bodies_train_and_evaluate_a_tiny_smolvla(tmp_path, monkeypatch):
+    """~90 s. The pipeline's stage bodies (what `run-stage` calls) with backbone smolvla from scratch: demos,
+    split, pretrain, GIFT and baseline fine-tunes; then the evaluate stage's rollout body (spawned worker)
+    on base and GIFT with GT goals (the stage's Prefect fan-out is covered by test_pipeline)."""
+    from gift_core import evaluate
+    from gift_core.config import deep_merge, read_yaml, validate_params
+    from gift_core.sim.rollout import run_expert
+    from tasks.cli import stage_function
+
+    raw = deep_merge(read_yaml(REPO / "params.yaml"), read_yaml(REPO / "profiles" / "smoke.yaml"))
+    raw = deep_merge(raw, {"benchmarks": {"tabletop": {"task_families": ["pick"], "episodes_per_task": 3}},
+                           "dataset": {"image_size": IMAGE_SIZE}, "backbones": ["smolvla"],
+                           "backbone_init": {"smolvla": "scratch"}, "ablations": {"backbone": "smolvla"},
+                           "pretrain": {"epochs": 1, "batch_size": 16}, "finetune": {"batch_size": 16},
+                           "evaluate": {"trials_per_task": 1, "workers": 1}})
+    params = validate_params(raw)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "mlflow").mkdir()
+    bench = {"benchmark": "tabletop"}
+    for stage, options in (("make_dataset", bench), ("split", bench), ("pretrain", {"backbone": "smolvla", **bench}),
+                           ("finetune", {"backbone": "smolvla", "variant": "gift", **bench}),
+                           ("finetune", {"backbone": "smolvla", "variant": "baseline", **bench})):
+        stage_function(stage)(params, **options)
+    tuned = json.loads((tmp_path / "metrics/finetune/tabletop-smolvla-gift.json").read_text())
+    assert tuned["steps"] >= 1 and tuned["params_trainable"] == 8192 + 4160 + 101536
+    specs = evaluate.eval_specs("tabletop", ["pick"], ["visual_matching"], 1, params.evaluate.seed_offset)
+    goals = {spec.key: run_expert(spec, IMAGE_SIZE).goal_image for spec in specs}
+    for variant, goal in (("base", None), ("gift", goals)):
+        summary = evaluate.evaluate(tmp_path / f"models/policies/tabletop/smolvla-{variant}", specs, goal,
+                                    workers=1, image_size=IMAGE_SIZE, progress=False)
+        assert summary["episodes"] == 1 and summary["records"][0]["length"] > 0

@@ -26,6 +26,8 @@ from gift_core.policies.contract import PolicyContract
 LEROBOT_BACKBONES = {"smolvla": "smolvla"}
 # the tiny from-scratch build: action chunking as the mini families, on the tiny SmolVLM folder
 SCRATCH_FIELDS = {"chunk_size": 8, "n_action_steps": 4, "num_steps": 10}
+# a from-scratch base learns whole (its VLM is random), as the mini bases do
+SCRATCH_TRAIN_FIELDS = {"freeze_vision_encoder": False, "train_expert_only": False}
 
 
 def _register_plugin() -> None:
