@@ -174,13 +174,16 @@ stages:
       benchmark: ${evaluate.benchmarks}
     cmd: python -m tasks.cli run-stage pretrain --backbone ${item.backbone} --benchmark ${item.benchmark}
     deps:
+      - data/datasets/${item.benchmark}   # lerobot backbones train on the images
       - data/features/${item.benchmark}
       - data/split/${item.benchmark}
       - gift_core/policies
       - gift_core/train.py
+      - lerobot_policy_gift
       - tasks/policy.py
     params:
       - pretrain
+      - backbone_init
       - seed
     outs:
       - models/policies/${item.benchmark}/${item.backbone}-base
@@ -199,11 +202,13 @@ stages:
       --benchmark ${item.benchmark}
     deps:
       - models/policies/${item.benchmark}/${item.backbone}-base
+      - data/datasets/${item.benchmark}
       - data/features/${item.benchmark}
       - data/split/${item.benchmark}
       - gift_core/injection.py
       - gift_core/policies
       - gift_core/train.py
+      - lerobot_policy_gift
       - tasks/policy.py
     params:
       - finetune

@@ -110,6 +110,22 @@ def info(params_file: Optional[str] = typer.Option(None, "--params"), profile: O
     typer.echo(f"stages: {', '.join(STAGES)}")
 
 
+@app.command("gift-convert")
+def gift_convert(base: str = typer.Argument(..., help="a lerobot base checkpoint: hub id or folder (smolvla)"),
+                 out: str = typer.Argument(..., help="folder to write the GIFT checkpoint into"),
+                 lora_rank: int = typer.Option(0, help="> 0: peft LoRA of this rank on the VLM"),
+                 goal_camera: Optional[str] = typer.Option(None, help="image feature that gets the goal "
+                                                                      "(default: the first camera)")):
+    """A GIFT checkpoint (gift_<type>) from a base lerobot one: Proj_g copies the base's projector, ZeroConv
+    starts at zero, so it acts exactly like the base until fine-tuned (e.g. with lerobot-train)."""
+    from gift_core.policies.lerobot_family import convert_to_gift
+
+    fields = {"lora_rank": lora_rank, **({"goal_camera": goal_camera} if goal_camera else {})}
+    policy = convert_to_gift(base, out, **fields)
+    trainable = sum(p.numel() for group in policy.gift_parameter_groups().values() for p in group)
+    typer.echo(f"wrote {out} ({policy.config.type}, {trainable} trainable parameters)")
+
+
 @app.command("use-profile")
 def use_profile(name: str, out: str = typer.Option("params.yaml", help="where to write the merged params")):
     """Write params.yaml merged with profiles/NAME.yaml, so `dvc repro` runs that profile."""
