@@ -6,8 +6,12 @@ memory of an inference process (VmHWM of a fresh spawned process running 12 roll
 GIFT fine-tune step (cached frozen features) against a full fine-tune step of the same backbone
 (encoder unfrozen, images through it), both scaled to one epoch of the embedded dataset.
 
-    python bench/overhead.py [--families mini-cogact ...] [--rounds 30]
+    python bench/overhead.py [--families mini-cogact ...] [--rounds 30] [--lerobot smolvla]
 Prints a table and writes bench/out/overhead.json. Ratios, not assertions.
+
+`--lerobot smolvla` adds the real-class backbone (lerobot's SmolVLAPolicy, tiny offline build, random
+weights): per-step latency of base vs GIFT (one action chunk: preprocess, VLM prefix, 10 flow steps,
+postprocess; F_g cached once per episode), interleaved ABBA.
 """
 
 from __future__ import annotations
@@ -119,11 +123,50 @@ def train_step_seconds(gift, images, states, actions, instruction, steps: int) -
     return statistics.median(times["gift"]), statistics.median(times["full"]), encode_seconds
 
 
+def lerobot_step_latency(backbone: str, rounds: int) -> dict:
+    """Median ms per action chunk of a tiny lerobot base and its GIFT (ZeroConv moved off zero), ABBA."""
+    import tempfile
+
+    from gift_core.data.dataset import write_dataset
+    from gift_core.data.format import IMAGE_KEY, STATE_KEY
+    from gift_core.policies.lerobot_family import build_base, convert_to_gift, image_tensor
+
+    episode = run_expert(EpisodeSpec("tabletop", "put_on", "visual_matching", 0))
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp) / "demos"
+        write_dataset([episode], root, repo_id="gift/bench", image_size=episode.images.shape[1],
+                      state_dim=episode.states.shape[1])
+        torch.manual_seed(0)
+        base = build_base(backbone, "scratch", root, Path(tmp) / "vlm").eval()
+        gift = convert_to_gift(base.save_pretrained(Path(tmp) / "base")).eval()
+        torch.nn.init.normal_(gift.module.model.gift.zero_conv.weight, std=0.02)   # a trained-looking goal path
+        gift.module.reset(goal=image_tensor(episode.goal_image)[None])              # F_g, once per episode
+        config, times = base.config, {"base": [], "gift": []}
+        for i in range(rounds + 3):
+            t = i % len(episode)
+            frame = {IMAGE_KEY: image_tensor(episode.images[t]), STATE_KEY: torch.from_numpy(episode.states[t]),
+                     "task": episode.instruction}
+            noise = torch.randn(1, config.chunk_size, config.max_action_dim, generator=torch.Generator().manual_seed(i))
+            pair = [("base", base), ("gift", gift)]
+            for name, policy in (pair if i % 2 else pair[::-1]):
+                start = time.perf_counter()
+                with torch.inference_mode():
+                    policy.postprocessor(policy.module.predict_action_chunk(policy.preprocessor(dict(frame)), noise=noise))
+                if i >= 3:
+                    times[name].append(time.perf_counter() - start)
+        base_ms, gift_ms = (1000 * statistics.median(times[k]) for k in ("base", "gift"))
+        extra = sum(p.numel() for p in gift.module.model.gift.parameters())
+        return {"family": backbone, "params_base": count(base.module), "params_gift_extra": extra,
+                "trainable": sum(p.numel() for g in gift.gift_parameter_groups().values() for p in g),
+                "step_ms_base": base_ms, "step_ms_gift": gift_ms, "latency_ratio": gift_ms / base_ms}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--families", nargs="+", default=sorted(POLICIES), choices=sorted(POLICIES))
+    parser.add_argument("--families", nargs="*", default=sorted(POLICIES), choices=sorted(POLICIES))
     parser.add_argument("--rounds", type=int, default=60, help="interleaved latency measurements per family")
     parser.add_argument("--train-steps", type=int, default=2, help="timed training steps per kind and family")
+    parser.add_argument("--lerobot", nargs="*", default=["smolvla"], help="real-class backbones (tiny, CPU)")
     parser.add_argument("--out", type=Path, default=Path("bench/out/overhead.json"))
     args = parser.parse_args()
     torch.set_num_threads(1)   # as every evaluation worker runs
@@ -158,6 +201,12 @@ def main() -> None:
               f"{r['peak_mb_base']:>12.0f} / {r['peak_mb_gift']:<6.0f}"
               f"{r['epoch_s_gift_cached']:>12.0f} / {r['epoch_s_gift_with_encoding']:.0f} / {r['epoch_s_full']:<6.0f}"
               f"{r['epoch_ratio_cached']:>7.3f} ({r['epoch_ratio_with_encoding']:.3f})")
+    for backbone in args.lerobot:
+        r = lerobot_step_latency(backbone, args.rounds)
+        rows.append(r)
+        print(f"{r['family']:<13}{r['params_base'] / 1e6:>10.2f}M+{r['params_gift_extra'] / 1e6:.3f}M"
+              f"{r['trainable'] / 1e6:>10.2f}M{r['step_ms_base']:>9.1f} / {r['step_ms_gift']:<6.1f}"
+              f"{r['latency_ratio']:>7.3f}   (lerobot SmolVLAPolicy, tiny; per action chunk)")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(rows, indent=2))
 
