@@ -233,3 +233,11 @@ def test_stage_bodies_train_and_evaluate_a_tiny_smolvla(tmp_path, monkeypatch):
         summary = evaluate.evaluate(tmp_path / f"models/policies/tabletop/smolvla-{variant}", specs, goal,
                                     workers=1, image_size=IMAGE_SIZE, progress=False)
         assert summary["episodes"] == 1 and summary["records"][0]["length"] > 0
+
+
+def test_a_base_can_start_from_a_local_checkpoint(base_dir, dataset_root, tmp_path):
+    """backbone_init = a folder (or a hub id): lerobot's make_policy loads its weights, the dataset gives the features."""
+    started = build_base("smolvla", str(base_dir), dataset_root, tmp_path / "unused")
+    saved = LeRobotVLA.from_pretrained(base_dir).module.state_dict()
+    assert all(torch.equal(v, saved[k]) for k, v in started.module.state_dict().items())
+    assert str(started.config.pretrained_path) == str(base_dir)

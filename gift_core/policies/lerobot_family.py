@@ -30,6 +30,10 @@ SCRATCH_FIELDS = {"chunk_size": 8, "n_action_steps": 4, "num_steps": 10}
 SCRATCH_TRAIN_FIELDS = {"freeze_vision_encoder": False, "train_expert_only": False}
 
 
+def default_device() -> str:
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
 def _register_plugin() -> None:
     import lerobot_policy_gift  # noqa: F401  registers gift_smolvla with lerobot
 
@@ -102,7 +106,8 @@ class LeRobotVLA(PolicyContract):
                 frame[WRIST_KEY] = image_tensor(obs["wrist_image"])
             c = self.config
             noise = torch.randn(1, c.chunk_size, c.max_action_dim, generator=self._episode["generator"])
-            chunk = self.postprocessor(self.module.predict_action_chunk(self.preprocessor(frame), noise=noise))
+            batch = self.preprocessor(frame)
+            chunk = self.postprocessor(self.module.predict_action_chunk(batch, noise=noise.to(batch[STATE_KEY].device)))
             queue.extend(chunk[0, :c.n_action_steps].numpy())
         return queue.popleft().astype(np.float32)
 
@@ -114,7 +119,8 @@ class LeRobotVLA(PolicyContract):
         c, size = self.config, len(batch[STATE_KEY])
         noise = torch.randn(size, c.chunk_size, c.max_action_dim, generator=generator)
         time = torch.rand(size, generator=generator) ** (1 / 1.5) * 0.999 + 0.001
-        return self.module.forward(batch, noise=noise, time=time)[0]
+        device = batch[STATE_KEY].device
+        return self.module.forward(batch, noise=noise.to(device), time=time.to(device))[0]
 
     def save_pretrained(self, directory: str | Path) -> Path:
         """lerobot's layout: config.json + model.safetensors, policy_preprocessor/postprocessor files."""
@@ -157,11 +163,11 @@ def build_base(backbone: str, init: str, dataset_root: str | Path, vlm_dir: str 
 
         config_class = PreTrainedConfig.get_choice_class(LEROBOT_BACKBONES[backbone])
         config = config_class(vlm_model_name=str(write_tiny_smolvlm(vlm_dir)), load_vlm_weights=False,
-                              device="cpu", **POLICY_FIELDS, **SCRATCH_FIELDS, **(fields or {}))
+                              device=default_device(), **POLICY_FIELDS, **SCRATCH_FIELDS, **(fields or {}))
     else:
         config = PreTrainedConfig.from_pretrained(init)
         config = dataclasses.replace(config, input_features={}, output_features={}, pretrained_path=init,
-                                     device="cpu", **(fields or {}))
+                                     device=default_device(), **(fields or {}))
     policy = make_policy(config, ds_meta=meta)
     return LeRobotVLA(policy, *make_pre_post_processors(policy.config, dataset_stats=meta.stats))
 
