@@ -2,17 +2,23 @@
 
 Evaluation metrics (metrics/evaluate/<backbone>-<policy>-<benchmark>-<source>-<seed>.json) hold backbone,
 policy, benchmark, source, seed, trials_per_task and, per setting: success {task: rate}, success_mean,
-episode_length {task: mean}, mean_episode_length, step_latency_ms, episode_seconds.
+episode_length {task: mean}, mean_episode_length, step_latency_ms, episode_seconds; and the per-episode
+records `episodes` [{task, setting, seed, success, length}], from which the intervals are computed
+(gift_core.stats: Wilson per task, paired bootstrap over seeds for averages and differences).
 """
 
 from __future__ import annotations
 
 import json
-import statistics
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
+import numpy as np
+
+from gift_core import stats
+from gift_core.stats import Interval
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -24,33 +30,53 @@ MODALITY_ROWS = [("base", "V + L", "--"), ("gift", "V + L + G", "1"), ("no_langu
 GOAL_COLUMNS = [("degraded", "Degraded"), ("susie", "SuSIE"), ("turbo", "Turbo"), ("ours", "Ours"), ("gt", "GT Goal")]
 
 
+Value = Interval | float | None   # a bar: with a 95% interval, a plain number, or missing
+
+
 @dataclass(frozen=True)
 class Table:
     name: str
     title: str
     header: list[str]
     rows: list[list[str]]
-    chart: dict[str, dict[str, float]]   # series -> {category: value}, drawn as grouped bars
+    chart: dict[str, dict[str, dict[str, Value]]]   # panel -> group (x position) -> series (bar colour) -> value
+    ylabel: str = "success rate (%)"
+    scale: float = 100.0                             # chart values are fractions; plotted as percent
+    note: str = ""
 
     def markdown(self) -> str:
         lines = [f"### {self.title}", "", "| " + " | ".join(self.header) + " |",
                  "|" + "|".join(" --- " for _ in self.header) + "|"]
         lines += ["| " + " | ".join(row) + " |" for row in self.rows]
-        return "\n".join(lines) + "\n"
+        return "\n".join(lines) + "\n" + (f"\n{self.note}\n" if self.note else "")
+
+
+INTERVAL_NOTE = ("Cells: success % [95% interval]; per task the Wilson interval, for Avg. (mean over tasks) and "
+                 "for differences (percentage points) the paired bootstrap over seeds "
+                 f"({stats.BOOTSTRAP_RESAMPLES} resamples, seed {stats.BOOTSTRAP_SEED}).")
 
 
 def load_evaluations(metrics_dir: Path) -> dict[tuple, dict]:
-    """(backbone, policy, benchmark, setting, source, seed) -> that setting's metrics."""
+    """(backbone, policy, benchmark, setting, source, seed) -> that setting's metrics, plus its
+    `trials_per_task` and its per-episode records (`episodes`, empty for files written before they existed)."""
     runs = {}
     for path in sorted(Path(metrics_dir).glob("*.json")):
         m = json.loads(path.read_text())
         for setting, values in m["settings"].items():
-            runs[(m["backbone"], m["policy"], m["benchmark"], setting, m["source"], int(m["seed"]))] = values
+            episodes = [e for e in m.get("episodes", []) if e["setting"] == setting]
+            runs[(m["backbone"], m["policy"], m["benchmark"], setting, m["source"], int(m["seed"]))] = {
+                **values, "trials_per_task": m["trials_per_task"], "episodes": episodes}
     return runs
 
 
 def pct(value: float | None) -> str:
     return "n/a" if value is None else f"{100.0 * value:.1f}"
+
+
+def cell(value: Value, signed: bool = False) -> str:
+    if isinstance(value, Interval):
+        return value.percent(signed)
+    return pct(value)
 
 
 def _find(runs: dict, backbone: str, policy: str, benchmark: str, setting: str, source: str, seed: int) -> dict | None:
@@ -63,102 +89,156 @@ def _find(runs: dict, backbone: str, policy: str, benchmark: str, setting: str, 
     return runs.get((backbone, policy, benchmark, setting, source, seed))
 
 
-def _task_row(label: str, m: dict | None, tasks: list[str]) -> tuple[list[str], dict[str, float]]:
-    values = {t: m["success"].get(t) for t in tasks} if m else {}
-    cells = [pct(values.get(t)) for t in tasks] + [pct(m["success_mean"] if m else None)]
-    return [label, *cells], {t: v for t, v in values.items() if v is not None}
+def task_value(m: dict | None, task: str) -> Value:
+    """One task's success rate with its Wilson interval (from the episodes, else rate x trials_per_task)."""
+    if not m or task not in m["success"]:
+        return None
+    episodes = [e for e in m["episodes"] if e["task"] == task]
+    if episodes:
+        return stats.wilson(sum(bool(e["success"]) for e in episodes), len(episodes))
+    trials = m["trials_per_task"]
+    return stats.wilson(round(m["success"][task] * trials), trials)
+
+
+def average_value(m: dict | None, setting: str, tasks: list[str]) -> Value:
+    """Mean over tasks with its paired-bootstrap interval (the plain mean when no episodes were kept)."""
+    if not m:
+        return None
+    outcomes = stats.paired_outcomes([m["episodes"]], setting, tasks) if m["episodes"] else None
+    return stats.average_intervals(outcomes)[0] if outcomes is not None else m["success_mean"]
+
+
+def difference_values(a: dict | None, b: dict | None, setting: str, tasks: list[str]) -> list[Value]:
+    """Per task, then the average over tasks: a - b with paired-bootstrap intervals (None without episodes)."""
+    if not (a and b and a["episodes"] and b["episodes"]):
+        return [None] * (len(tasks) + 1)
+    values = []
+    for group in [[t] for t in tasks] + [tasks]:
+        outcomes = stats.paired_outcomes([a["episodes"], b["episodes"]], setting, group)
+        values.append(None if outcomes is None else stats.difference_interval(outcomes, 0, 1))
+    return values
+
+
+def success_values(m: dict | None, setting: str, tasks: list[str]) -> list[Value]:
+    """The row of one run: every task (Wilson), then Avg. (paired bootstrap)."""
+    return [task_value(m, t) for t in tasks] + [average_value(m, setting, tasks)]
+
+
+def _chart_row(chart: dict, panels: list[str], group: str, series: str, values: list[Value]) -> None:
+    for panel, value in zip(panels, values):
+        if value is not None:
+            chart.setdefault(panel, {}).setdefault(group, {})[series] = value
 
 
 def main_results(runs: dict, backbones: list[str], policies: list[str], benchmark: str, settings: list[str],
                  tasks: list[str], source: str, seed: int) -> Table:
-    labels = {"base": "{b}", "gift": "{b}+GIFT", "baseline": "{b}+1 epoch (no goal)"}
-    header = ["Method"] + [f"{_abbrev(s)} {t}" for s in settings for t in tasks + ["Avg."]]
+    """Per setting and backbone: every policy, GIFT with the editor's (`ours`) goals and with GT goals (the
+    upper bound) where those runs exist, then GIFT - base and GIFT - no-goal baseline, paired by seed."""
+    gift_sources = list(dict.fromkeys(["ours", "gt", source])) if "gift" in policies else []
+    header = ["Setting", "Method", *tasks, "Avg."]
     rows, chart = [], {}
-    for backbone in backbones:
-        for policy in policies:
-            label = labels.get(policy, "{b}+" + policy).format(b=backbone)
-            cells = []
-            for setting in settings:
-                m = _find(runs, backbone, policy, benchmark, setting, source, seed)
-                row, _ = _task_row(label, m, tasks)
-                cells += row[1:]
-                if m:
-                    chart.setdefault(label, {})[_abbrev(setting)] = m["success_mean"]
-            rows.append([label, *cells])
-    title = f"Main results on {benchmark}: success rate (%) per task, goals from `{source}` (seed {seed})"
-    return Table(f"main_{benchmark}", title, header, rows, chart)
+    for setting in settings:
+        panels = [f"{_abbrev(setting)} {t}" for t in tasks + ["Avg."]]
+        for backbone in backbones:
+            found = {}
+            for policy in policies:
+                for goals in (gift_sources if policy == "gift" else [source]):
+                    m = _find(runs, backbone, policy, benchmark, setting, goals, seed)
+                    if policy == "gift" and m is None and goals != source:
+                        continue          # the editor-goal run is optional
+                    series = _series(policy, goals)
+                    found[series] = m
+                    values = success_values(m, setting, tasks)
+                    rows.append([_abbrev(setting), backbone if policy == "base" else f"{backbone}+{series}",
+                                 *map(cell, values)])
+                    _chart_row(chart, panels, backbone, series, values)
+            for goals in gift_sources:
+                for other in ("base", "baseline"):
+                    gift, reference = _series("gift", goals), _series(other, goals)
+                    if gift in found and reference in found:
+                        diff = difference_values(found[gift], found[reference], setting, tasks)
+                        rows.append([_abbrev(setting), f"Δ {backbone}: {gift} − {reference}",
+                                     *(cell(v, signed=True) for v in diff)])
+    title = f"Main results on {benchmark}: success rate (%) per task (goal seed {seed})"
+    note = INTERVAL_NOTE + " GIFT with GT goals is the upper bound of GIFT with the editor's goals."
+    return Table(f"main_{benchmark}", title, header, rows, chart, note=note)
+
+
+def _series(policy: str, source: str) -> str:
+    """A policy's name in tables and legends: base, 1 epoch (no goal), GIFT (GT goals), GIFT (Ours goals)."""
+    if policy == "gift":
+        return {"ours": "GIFT (editor goals)", "gt": "GIFT (GT goals)"}.get(source, f"GIFT ({source} goals)")
+    return {"base": "base", "baseline": "1 epoch (no goal)"}.get(policy, policy)
 
 
 def _abbrev(setting: str) -> str:
     return "VM" if setting == "visual_matching" else "VA"
 
 
-def _variant_table(name: str, title: str, runs: dict, rows_spec: list[tuple[str, str]], backbone: str,
-                   benchmark: str, setting: str, tasks: list[str], source: str, seed: int) -> Table:
+def _variant_table(name: str, title: str, runs: dict, rows_spec: list[tuple[str, ...]], backbone: str,
+                   benchmark: str, setting: str, tasks: list[str], source: str, seed: int,
+                   first_columns: list[str]) -> Table:
     rows, chart = [], {}
-    for policy, label in rows_spec:
-        row, values = _task_row(label, _find(runs, backbone, policy, benchmark, setting, source, seed), tasks)
-        rows.append(row)
-        if values:
-            chart[label] = values
-    return Table(name, title, ["Method", *tasks, "Avg."], rows, chart)
+    for policy, label, *extra in rows_spec:
+        values = success_values(_find(runs, backbone, policy, benchmark, setting, source, seed), setting, tasks)
+        rows.append([label, *extra, *map(cell, values)])
+        _chart_row(chart, tasks + ["Avg."], "", label, values)
+    return Table(name, title, [*first_columns, *tasks, "Avg."], rows, chart, note=INTERVAL_NOTE)
 
 
 def injection_ablation(runs, backbone, benchmark, setting, tasks, source, seed) -> Table:
     title = f"Injection ablation ({backbone}, {SETTING_NAMES[setting]}): success rate (%)"
     return _variant_table("ablation_injection", title, runs, INJECTION_ROWS, backbone, benchmark, setting,
-                          tasks, source, seed)
+                          tasks, source, seed, ["Method"])
 
 
 def modality_ablation(runs, backbone, benchmark, setting, tasks, source, seed) -> Table:
-    rows, chart = [], {}
-    for policy, label, epochs in MODALITY_ROWS:
-        row, values = _task_row(label, _find(runs, backbone, policy, benchmark, setting, source, seed), tasks)
-        rows.append([row[0], epochs, *row[1:]])
-        if values:
-            chart[label] = values
     title = f"Input-modality ablation ({backbone}, {SETTING_NAMES[setting]}): success rate (%)"
-    return Table("ablation_modality", title, ["Modalities", "Epochs", *tasks, "Avg."], rows, chart)
+    return _variant_table("ablation_modality", title, runs, MODALITY_ROWS, backbone, benchmark, setting,
+                          tasks, source, seed, ["Modalities", "Epochs"])
+
+
+def _columns_table(name: str, title: str, found: dict[str, dict | None], setting: str, tasks: list[str],
+                   first: str, extra: tuple[str, ...] = ()) -> Table:
+    """Tasks as rows, one column per run in `found` (label -> setting metrics)."""
+    columns = {label: success_values(m, setting, tasks) for label, m in found.items()}
+    rows, chart = [], {}
+    for i, task in enumerate(tasks + ["Avg."]):
+        rows.append([task, *(cell(values[i]) for values in columns.values())])
+    for label, values in columns.items():
+        _chart_row(chart, tasks + ["Avg."], "", label, values)
+    return Table(name, title, [first, *found, *extra], rows, chart, note=INTERVAL_NOTE)
 
 
 def goal_quality(runs, backbone, benchmark, setting, tasks, seed) -> Table:
-    rows, chart = [], {}
-    columns = [(s, label, _find(runs, backbone, "gift", benchmark, setting, s, seed)) for s, label in GOAL_COLUMNS]
-    for task in tasks + ["Avg."]:
-        cells = []
-        for _, label, m in columns:
-            value = (m["success_mean"] if task == "Avg." else m["success"].get(task)) if m else None
-            cells.append(pct(value))
-            if value is not None and task != "Avg.":
-                chart.setdefault(label, {})[task] = value
-        rows.append([task, *cells])
+    found = {label: _find(runs, backbone, "gift", benchmark, setting, s, seed) for s, label in GOAL_COLUMNS}
     title = f"GIFT success (%) under varying goal quality ({backbone}, {SETTING_NAMES[setting]}; injector fixed)"
-    return Table("ablation_goal_quality", title, ["Task", *[c[1] for c in columns]], rows, chart)
+    return _columns_table("ablation_goal_quality", title, found, setting, tasks, "Task")
 
 
 def seed_robustness(runs, backbone, benchmark, setting, tasks, source, seeds: list[int]) -> Table:
-    found = {s: _find(runs, backbone, "gift", benchmark, setting, source, s) for s in seeds}
-    rows, chart = [], {}
-    for task in tasks + ["Avg."]:
+    """Per seed the success with its interval; the spread over seeds is the population std (numpy ddof=0),
+    the convention of the paper's ± values."""
+    found = {f"Seed {s}": _find(runs, backbone, "gift", benchmark, setting, source, s) for s in seeds}
+    title = f"Robustness to editing seeds ({backbone}, {SETTING_NAMES[setting]}, `{source}` goals): success (%)"
+    table = _columns_table("seed_robustness", title, found, setting, tasks, "Task",
+                           ("Mean ± Std (population, ddof=0)",))
+    for row, task in zip(table.rows, tasks + ["Avg."]):
         values = [(m["success_mean"] if task == "Avg." else m["success"].get(task)) if m else None
                   for m in found.values()]
-        present = [100.0 * v for v in values if v is not None]
-        spread = (f"{statistics.mean(present):.1f} ± {statistics.stdev(present):.1f}" if len(present) > 1
-                  else "n/a")
-        rows.append([task, *[pct(v) for v in values], spread])
-        for seed, value in zip(seeds, values):
-            if value is not None and task != "Avg.":
-                chart.setdefault(f"seed {seed}", {})[task] = value
-    title = f"Robustness to editing seeds ({backbone}, {SETTING_NAMES[setting]}, `{source}` goals): success (%)"
-    return Table("seed_robustness", title, ["Task", *[f"Seed {s}" for s in seeds], "Mean ± Std"], rows, chart)
+        present = 100.0 * np.array([v for v in values if v is not None])
+        row.append(f"{present.mean():.1f} ± {present.std(ddof=0):.1f}" if len(present) > 1 else "n/a")
+    return table
 
 
 def overhead(runs: dict, finetunes: dict[str, dict], goal_stats: dict, backbones: list[str], benchmark: str,
              setting: str, source: str, seed: int, editor_source: str) -> Table:
     """The paper's system-overhead table from measured numbers: params, latency, edit time, episode cost.
 
-    Steps and step times come from the main results' runs; the edit time is `editor_source`'s per goal."""
+    Steps and step times come from the main results' runs; the edit time is `editor_source`'s measured
+    `seconds_per_goal`. Without it the edit and the overhead read n/a (never an overhead with edit 0)."""
     edit = goal_stats.get(f"{editor_source}-{seed}", {}).get("seconds_per_goal")
+    edit = edit if edit is not None and edit > 0 else None
     header = ["Model", "Params (base+GIFT)", "Trainable", "Step time (base+GIFT)", "Edit", "Steps (B / G)",
               "Ep. cost (B / G)", "Overhead"]
     rows, chart = [], {}
@@ -170,7 +250,7 @@ def overhead(runs: dict, finetunes: dict[str, dict], goal_stats: dict, backbones
             rows.append([backbone] + ["n/a"] * (len(header) - 1))
             continue
         base_cost = base["episode_seconds"]
-        gift_cost = gift["episode_seconds"] + (edit or 0.0)
+        gift_cost = None if edit is None else gift["episode_seconds"] + edit
         extra_ms = gift["step_latency_ms"] - base["step_latency_ms"]
         rows.append([
             backbone,
@@ -179,14 +259,15 @@ def overhead(runs: dict, finetunes: dict[str, dict], goal_stats: dict, backbones
             f"{base['step_latency_ms']:.1f}ms{extra_ms:+.1f}ms",
             "n/a" if edit is None else f"{edit:.2f}s",
             f"{base['mean_episode_length']:.1f} / {gift['mean_episode_length']:.1f}",
-            f"{base_cost:.2f}s / {gift_cost:.2f}s",
-            f"{100.0 * (gift_cost / base_cost - 1.0):+.1f}%",
+            f"{base_cost:.2f}s / " + ("n/a" if gift_cost is None else f"{gift_cost:.2f}s"),
+            "n/a" if gift_cost is None else f"{100.0 * (gift_cost / base_cost - 1.0):+.1f}%",
         ])
-        chart.setdefault("base", {})[backbone] = base_cost
-        chart.setdefault("GIFT (incl. edit)", {})[backbone] = gift_cost
+        chart.setdefault("episode cost", {}).setdefault(backbone, {})["base"] = base_cost
+        if gift_cost is not None:
+            chart["episode cost"][backbone]["GIFT (incl. edit)"] = gift_cost
     title = (f"System-level overhead ({benchmark}, {SETTING_NAMES[setting]}; CPU; edit = `{editor_source}` "
              "seconds per goal, a one-time cost per episode)")
-    return Table("overhead", title, header, rows, chart)
+    return Table("overhead", title, header, rows, chart, ylabel="seconds per episode", scale=1.0)
 
 
 def edit_quality_table(quality: dict) -> Table:
@@ -195,10 +276,30 @@ def edit_quality_table(quality: dict) -> Table:
         if source in quality:
             q = quality[source]
             rows.append([source, f"{q['psnr']:.2f}", f"{q['ssim']:.3f}", f"{q['feature_cosine']:.3f}"])
-            chart.setdefault("SSIM", {})[source] = q["ssim"]
-            chart.setdefault("feature cosine", {})[source] = q["feature_cosine"]
+            chart.setdefault("SSIM", {}).setdefault("", {})[source] = q["ssim"]
+            chart.setdefault("MobileNetV2 cosine", {}).setdefault("", {})[source] = q["feature_cosine"]
     return Table("edit_quality", "Goal quality against the GT goal on the held-out split",
-                 ["Source", "PSNR (dB)", "SSIM", "MobileNetV2 cosine"], rows, chart)
+                 ["Source", "PSNR (dB)", "SSIM", "MobileNetV2 cosine"], rows, chart, ylabel="score", scale=1.0)
+
+
+def goal_information(results: list[dict]) -> Table:
+    """Held-out action error of each goal-using policy with the true, a shuffled and a no-information goal
+    (gift_core.goal_info); `results` are the goal_info metrics files."""
+    header = ["Benchmark", "Backbone", "Policy", "True goal", "Shuffled goal", "No-info goal (F_g = F_t)",
+              "Shuffled / true", "Episodes"]
+    rows, chart = [], {}
+    for r in results:
+        for policy, e in r["policies"].items():
+            ratio = e["shuffled"] / e["true"] if e["true"] > 0 else float("nan")
+            rows.append([r["benchmark"], r["backbone"], policy, f"{e['true']:.4f}", f"{e['shuffled']:.4f}",
+                         f"{e['no_info']:.4f}", f"{ratio:.3f}", str(r["episodes"])])
+            group = chart.setdefault(f"{r['benchmark']} {policy}", {}).setdefault(r["backbone"], {})
+            group.update({"true goal": e["true"], "shuffled goal": e["shuffled"], "no-info goal": e["no_info"]})
+    note = (f"Normalised L1 action error on the held-out split ({results[0]['metric'] if results else ''}); "
+            "one fixed noise seed for every goal condition, so the columns are paired. A policy that reads its "
+            "goal has true < shuffled.")
+    return Table("goal_information", "Goal information: held-out action error with true / shuffled / no goal",
+                 header, rows, chart, ylabel="normalised L1 action error", scale=1.0, note=note)
 
 
 def _count(n) -> str:
@@ -207,21 +308,55 @@ def _count(n) -> str:
     return f"{n / 1e6:.2f}M" if n >= 1e5 else f"{n / 1e3:.1f}k"
 
 
-def bar_chart(table: Table, path: Path, ylabel: str = "success rate") -> Path | None:
+def bar_chart(table: Table, path: Path) -> Path | None:
+    """One panel per chart panel (task); inside it, bars grouped by `group` (backbone) and coloured by series
+    (policy), with 95% interval error bars. Saved as PNG and as SVG beside it."""
     if not table.chart:
         return None
-    categories = list(dict.fromkeys(c for series in table.chart.values() for c in series))
-    width = 0.8 / len(table.chart)
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * len(categories) * max(1, len(table.chart)) / 2), 3.6))
-    for i, (series, values) in enumerate(table.chart.items()):
-        xs = [j + (i - (len(table.chart) - 1) / 2) * width for j in range(len(categories))]
-        ax.bar(xs, [values.get(c, 0.0) for c in categories], width, label=series)
-    ax.set_xticks(range(len(categories)), categories, rotation=20, ha="right")
-    ax.set_ylabel(ylabel)
-    ax.set_title(table.title, fontsize=9)
-    ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
+    panels = list(table.chart)
+    series = list(dict.fromkeys(s for groups in table.chart.values() for bars in groups.values() for s in bars))
+    colours = {s: plt.get_cmap("tab10")(i % 10) for i, s in enumerate(series)}
+    columns = min(5, len(panels))
+    rows = -(-len(panels) // columns)
+    fig_width = max(6.0, 2.9 * columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(fig_width, 2.6 * rows + 0.8), squeeze=False,
+                             sharey=True, layout="constrained")
+    for ax, panel in zip(axes.flat, panels):
+        groups = table.chart[panel]
+        width = 0.8 / len(series)
+        for i, name in enumerate(series):
+            xs, heights, errors = [], [], [[], []]
+            for j, bars in enumerate(groups.values()):
+                value = bars.get(name)
+                if value is None:
+                    continue
+                estimate = value.estimate if isinstance(value, Interval) else value
+                low, high = (value.low, value.high) if isinstance(value, Interval) else (estimate, estimate)
+                xs.append(j + (i - (len(series) - 1) / 2) * width)
+                heights.append(table.scale * estimate)
+                errors[0].append(table.scale * (estimate - low))
+                errors[1].append(table.scale * (high - estimate))
+            has_interval = any(isinstance(bars.get(name), Interval) for bars in groups.values())
+            ax.bar(xs, heights, width, color=colours[name], yerr=errors if has_interval else None, capsize=2,
+                   error_kw={"elinewidth": 0.8}, label=name)
+        ax.set_xticks(range(len(groups)), list(groups), fontsize=7)
+        ax.set_title(panel, fontsize=9)
+        ax.tick_params(axis="y", labelsize=7)
+        if table.scale == 100.0:
+            ax.set_ylim(0, 100)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    for ax in axes[:, 0]:
+        ax.set_ylabel(table.ylabel, fontsize=8)
+    handles = [plt.Rectangle((0, 0), 1, 1, color=colours[s]) for s in series]
+    fig.legend(handles, series, loc="outside lower center", ncol=min(len(series), 4), fontsize=8, frameon=False)
+    fig.suptitle(_wrap(table.title, int(13 * fig_width)), fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    fig.savefig(path.with_suffix(".svg"), bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+def _wrap(text: str, width: int) -> str:
+    return "\n".join(textwrap.wrap(text, width))

@@ -37,6 +37,9 @@ def build_tables(params: Params) -> list[report.Table]:
                         params.backbones, ab.benchmark, params.evaluate.settings[0], source, seed,
                         params.goals.seed_source),
     ]
+    goal_info = list(_read_dir(paths.METRICS / "goal_info").values())
+    if goal_info:
+        tables.append(report.goal_information(goal_info))
     quality = paths.METRICS / "edit_quality" / "quality.json"
     if quality.exists():
         tables.append(report.edit_quality_table(json.loads(quality.read_text())))
@@ -50,14 +53,15 @@ def report_stage(params: Params) -> dict:
         tables = build_tables(params)
         trials = params.evaluate.trials_per_task
         intro = (f"# gift results ({params.profile} profile)\n\nEvery number comes from a metrics file written by "
-                 f"a pipeline stage. Success rates use {trials} trials per task and setting.\n\n")
+                 f"a pipeline stage. Success rates use {trials} trials per task and setting, on the same seeds for "
+                 "every policy; intervals are 95% (Wilson per task, paired bootstrap over seeds for averages "
+                 "and differences).\n\n")
         for table in tables:
             (TABLES / f"{table.name}.md").write_text(table.markdown())
-            figure = report.bar_chart(table, FIGURES / f"{table.name}.png",
-                                      "seconds" if table.name == "overhead" else "score" if table.name == "edit_quality"
-                                      else "success rate")
+            figure = report.bar_chart(table, FIGURES / f"{table.name}.png")
             if figure:
                 mlflow.log_artifact(str(figure), "figures")
+                mlflow.log_artifact(str(figure.with_suffix(".svg")), "figures")
         summary = TABLES / "README.md"
         summary.write_text(intro + "\n".join(t.markdown() for t in tables))
         mlflow.log_artifacts(str(TABLES), "tables")
