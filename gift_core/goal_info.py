@@ -1,0 +1,81 @@
+"""Goal information: does a goal-using policy read its goal? Measured offline on held-out episodes.
+
+Every frame's action chunk is predicted three times, with three goals:
+  true      F_g = the features of the episode's own last frame (its ground-truth goal);
+  shuffled  F_g = the last frame of another held-out episode of the same task (of any task when the task
+            has one held-out episode only);
+  no_info   F_g = F_t (no goal information; GIFT's semantic contrast F_g - F_t is then 0).
+The error is the L1 distance to the demonstrated chunk in the policy's normalised action space ([-1, 1]),
+beside the training loss. Diffusion / flow noise comes from one fixed seed per condition over the same
+batches, so the three conditions are paired frame by frame. A policy that learned to read its goal has
+true < shuffled; true == shuffled says the goal pathway carries nothing.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from gift_core.data.episodes import Episode
+from gift_core.features import FeatureCache
+from gift_core.policies import MiniVLA
+from gift_core.train import FrameDataset
+
+CONDITIONS = ("true", "shuffled", "no_info")
+METRIC = "mean L1 action error, actions normalised to [-1, 1]"
+
+
+def shuffled_partners(tasks: list[str]) -> list[int]:
+    """For each episode, the next episode (cyclically) of the same task; of any task when alone in its task."""
+    partners = []
+    for i, task in enumerate(tasks):
+        same = [j for j, t in enumerate(tasks) if t == task]
+        pool = same if len(same) > 1 else list(range(len(tasks)))
+        partners.append(pool[(pool.index(i) + 1) % len(pool)])
+    return partners
+
+
+def frame_goals(features: FeatureCache, partners: list[int]) -> torch.Tensor:
+    """Per frame, the index of its goal frame when episode e takes the goal of episode partners[e]."""
+    goals = [torch.full((int(n),), features.goal_frame(partners[e])) for e, n in enumerate(features.episode_lengths)]
+    return torch.cat(goals)
+
+
+def _condition_errors(policy: MiniVLA, data: FrameDataset, goal_frames: torch.Tensor | None, seed: int,
+                      batch_size: int) -> tuple[torch.Tensor, float]:
+    """Per-frame L1 error and the mean loss with these goal frames (None: F_g = F_t)."""
+    sample_noise, loss_noise = torch.Generator().manual_seed(seed), torch.Generator().manual_seed(seed + 1)
+    errors, loss_sum = [], 0.0
+    with torch.no_grad():
+        for start in range(0, len(data), batch_size):
+            index = torch.arange(start, min(start + batch_size, len(data)))
+            batch = data.batch(index, use_goals=False)
+            batch["f_g"] = batch["f_t"] if goal_frames is None else data.features.image_features[goal_frames[index]].float()
+            predicted = policy.predict_chunk(batch["f_t"], batch["text"], batch["state"], batch["f_g"], sample_noise)
+            target = policy.normalize_actions(batch["actions"]).clamp(-1, 1)
+            errors.append((policy.normalize_actions(predicted) - target).abs().mean(dim=(1, 2)))
+            loss_sum += policy.compute_loss(batch, loss_noise).item() * len(index)
+    return torch.cat(errors), loss_sum / len(data)
+
+
+def goal_information(policy: MiniVLA, episodes: list[Episode], features: FeatureCache, seed: int = 0,
+                     batch_size: int = 256) -> dict:
+    """The three conditions' mean error and loss over every frame of `episodes` (with their cached features),
+    and on how many episodes the shuffled goal gives a larger error than the true one."""
+    if policy.injector is None:
+        raise ValueError("goal_information needs a goal-using policy (one with a goal injector)")
+    policy.eval()
+    data = FrameDataset(episodes, features, policy.config.chunk_size)
+    tasks = [e.task for e in episodes]
+    partners = shuffled_partners(tasks)
+    goals = {"true": data.goal_index, "shuffled": frame_goals(features, partners), "no_info": None}
+    owner = torch.repeat_interleave(torch.arange(len(episodes)), features.episode_lengths)
+    result, per_episode = {"metric": METRIC, "episodes": len(episodes), "frames": len(data), "loss": {}}, {}
+    for condition in CONDITIONS:
+        errors, loss = _condition_errors(policy, data, goals[condition], seed, batch_size)
+        result[condition] = float(errors.mean())
+        result["loss"][condition] = loss
+        per_episode[condition] = torch.zeros(len(episodes)).index_add_(0, owner, errors)   # sums; same lengths
+    result["shuffled_worse_episodes"] = int((per_episode["shuffled"] > per_episode["true"]).sum())
+    result["shuffled_within_task"] = all(tasks[p] == t and p != i for i, (t, p) in enumerate(zip(tasks, partners)))
+    return result
+

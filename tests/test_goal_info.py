@@ -1,0 +1,70 @@
+"""gift_core.goal_info separates a policy that learned to read its goal from one trained on shuffled goals."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from gift_core import goal_info
+from gift_core.data.episodes import Episode
+from gift_core.encoders import FEATURE_SHAPE, TEXT_DIM
+from gift_core.features import FeatureCache
+from gift_core.policies import make_policy
+from gift_core.train import FrameDataset, fit
+from policy_data import SMALL, STATE_DIM
+
+LENGTH = 6
+
+
+def goal_decides_action(n: int, seed: int) -> tuple[list[Episode], FeatureCache]:
+    """Episodes of one task whose action (0.8 * z on every dimension) is set by a latent z = +-1 that only
+    the goal frame (the last frame's features) shows; the other frames are noise."""
+    rng = np.random.default_rng(seed)
+    signal = rng.random(FEATURE_SHAPE).astype(np.float32) * 3
+    episodes, frames = [], []
+    for i in range(n):
+        z = rng.choice([-1.0, 1.0])
+        noise = rng.random((LENGTH, *FEATURE_SHAPE)).astype(np.float32) * 2
+        noise[-1] = 3 + z * signal
+        frames.append(noise)
+        actions = np.full((LENGTH, 7), 0.8 * z, np.float32) + 0.02 * rng.normal(size=(LENGTH, 7)).astype(np.float32)
+        episodes.append(Episode(np.zeros((LENGTH, 8, 8, 3), np.uint8), rng.normal(size=(LENGTH, STATE_DIM)).astype(np.float32),
+                                actions, "pick up the cube", "pick", True, seed=i))
+    lengths = torch.full((n,), LENGTH)
+    features = FeatureCache(torch.from_numpy(np.concatenate(frames)).half(), torch.arange(n) * LENGTH, lengths,
+                            torch.randn(1, TEXT_DIM, generator=torch.Generator().manual_seed(seed)),
+                            torch.zeros(n, dtype=torch.long), ["pick up the cube"])
+    return episodes, features
+
+
+def tuned(episodes, features, shuffle_goals: bool, tmp_path):
+    """A mini-pi0 GIFT fine-tune (180 steps; injector and action head trained, as in finetune)."""
+    torch.manual_seed(0)
+    base = make_policy("mini-pi0", **SMALL)
+    base.set_normalization(np.concatenate([e.states for e in episodes]), np.concatenate([e.actions for e in episodes]))
+    policy = base.with_goal_injection()
+    data = FrameDataset(episodes, features, policy.config.chunk_size)
+    if shuffle_goals:   # each episode trains with a random other episode's goal: no information about z
+        partners = np.random.default_rng(1).permutation(len(episodes)).tolist()
+        data.goal_index = goal_info.frame_goals(features, partners)
+    fit(policy, policy.freeze_for_finetune(), data, epochs=30, batch_size=32, lr=2e-3,
+        out_dir=tmp_path / ("shuffled" if shuffle_goals else "informed"), use_goals=True, checkpoint_every=10**6)
+    return policy
+
+
+def test_goal_information_separates_informed_from_shuffled_training(tmp_path):
+    train, train_features = goal_decides_action(32, seed=0)
+    held_out, held_out_features = goal_decides_action(10, seed=1)
+    informed_policy = tuned(train, train_features, False, tmp_path)
+    informed = goal_info.goal_information(informed_policy, held_out, held_out_features)
+    blind = goal_info.goal_information(tuned(train, train_features, True, tmp_path), held_out, held_out_features)
+    assert informed["shuffled_within_task"] and informed["episodes"] == 10 and informed["frames"] == 10 * LENGTH
+    assert informed["shuffled"] > 1.3 * informed["true"], informed
+    assert informed["no_info"] > 1.3 * informed["true"], informed
+    assert abs(blind["shuffled"] / blind["true"] - 1) < 0.15, blind
+    # fixed flow noise: the same policy and data give the same numbers
+    assert goal_info.goal_information(informed_policy, held_out, held_out_features) == informed
+
+
+def test_shuffled_partners_stay_within_task():
+    assert goal_info.shuffled_partners(["a", "b", "a", "a", "c"]) == [2, 2, 3, 0, 0]
