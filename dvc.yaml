@@ -261,6 +261,48 @@ stages:
     metrics:
       - metrics/evaluate/${item.backbone}-${item.policy}-${item.benchmark}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
 
+  # GIFT with evaluate.extra_goal_sources' goals (the editor's `ours` beside GT main results) on the full matrix
+  evaluate_editor:
+    matrix:
+      backbone: ${backbones}
+      benchmark: ${evaluate.benchmarks}
+      source: ${evaluate.extra_goal_sources}
+    cmd: >-
+      python -m tasks.cli run-stage evaluate --backbone ${item.backbone} --variant gift
+      --benchmark ${item.benchmark} --source ${item.source} --seed ${goals.seed}
+    deps:
+      - models/policies/${item.benchmark}/${item.backbone}-gift
+      - goals/index/${item.source}-${goals.seed}.json
+      - gift_core/evaluate.py
+      - gift_core/sim
+      - tasks/evaluate.py
+    params:
+      - evaluate.settings
+      - evaluate.trials_per_task
+      - evaluate.seed_offset
+      - benchmarks.${item.benchmark}
+      - dataset.image_size
+    metrics:
+      - metrics/evaluate/${item.backbone}-gift-${item.benchmark}-${item.source}-${goals.seed}.json: {cache: false}
+
+  # goal information: held-out action error of the GIFT policy with true / shuffled / no-information goals
+  goal_info:
+    matrix:
+      backbone: ${backbones}
+      benchmark: ${evaluate.benchmarks}
+    cmd: python -m tasks.cli run-stage goal_info --backbone ${item.backbone} --benchmark ${item.benchmark}
+    deps:
+      - models/policies/${item.benchmark}/${item.backbone}-gift
+      - data/datasets/${item.benchmark}
+      - data/features/${item.benchmark}
+      - data/split/${item.benchmark}
+      - gift_core/goal_info.py
+      - tasks/goal_info.py
+    params:
+      - seed
+    metrics:
+      - metrics/goal_info/${item.benchmark}-${item.backbone}.json: {cache: false}
+
   # injection and modality ablations: the extra variants on one backbone, benchmark and setting
   evaluate_ablation:
     foreach: ${ablations.variants}
@@ -333,7 +375,9 @@ stages:
       - metrics/goals
       - metrics/finetune
       - metrics/edit_quality
+      - metrics/goal_info
       - gift_core/report.py
+      - gift_core/stats.py
       - tasks/report.py
     params:
       - backbones

@@ -103,6 +103,7 @@ evaluate:
   # Goals for the main results (at goals.seed). The embedded editor is a tiny stand-in, so the main table
   # isolates the injector with GT goals; the goal-quality table shows the editor's goals (profiles/paper: ours).
   goal_source: gt
+  extra_goal_sources: [ours]         # GIFT with the editor's goals too, on every backbone/benchmark/setting
 
 # Ablations run on one backbone and setting, as in the paper; base / gift / ours come from the main results.
 ablations:
@@ -110,7 +111,8 @@ ablations:
   backbone: mini-cogact
   setting: visual_matching
   variants: [no_contrast, film, cross_attn, no_language]   # extra fine-tunes (injection and modality tables)
-  goal_sources: [degraded, susie, turbo, ours]             # the gift policy with other goals (goal-quality table)
+  goal_sources: [degraded, susie, turbo]                   # the gift policy with other goals (goal-quality table;
+                                                           # ours comes from evaluate.extra_goal_sources)
 
 tracking:
   uri: sqlite:///mlflow/mlflow.db

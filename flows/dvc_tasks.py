@@ -37,7 +37,8 @@ def ablation_targets(params: Params, family: str) -> list[str]:
     families = {
         "injection": main + [f"evaluate_ablation@{v}" for v in params.ablations.variants if v != "no_language"],
         "modality": main + [f"evaluate_ablation@{v}" for v in params.ablations.variants if v == "no_language"],
-        "goal_quality": main[1:] + [f"evaluate_goal_source@{s}" for s in params.ablations.goal_sources],
+        "goal_quality": main[1:] + [f"evaluate_goal_source@{s}" for s in params.ablations.goal_sources]
+        + [f"evaluate_editor@{backbone}-{benchmark}-{s}" for s in params.evaluate.extra_goal_sources],
         "seeds": main[1:] + [f"evaluate_seed@{s}" for s in params.goals.extra_seeds],
     }
     if family not in families:

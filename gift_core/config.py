@@ -143,6 +143,7 @@ class EvaluateParams(Section):
     workers: int = Field(ge=1)
     policies: list[str] = Field(min_length=1)
     goal_source: GoalSource = "ours"
+    extra_goal_sources: list[GoalSource] = []   # GIFT also evaluated with these goals on the full matrix
 
 
 class AblationParams(Section):
@@ -204,7 +205,12 @@ class Params(Section):
         if self.evaluate.goal_source in self.ablations.goal_sources:
             raise ValueError(f"ablations.goal_sources: {self.evaluate.goal_source!r} is already the main results' "
                              "goal source (evaluate.goal_source); listing it again would evaluate it twice")
-        used = [self.evaluate.goal_source, *self.ablations.goal_sources]
+        extra = self.evaluate.extra_goal_sources
+        clash = [s for s in extra if s == self.evaluate.goal_source or s in self.ablations.goal_sources]
+        if clash:
+            raise ValueError(f"evaluate.extra_goal_sources: {clash} already evaluated (evaluate.goal_source or "
+                             "ablations.goal_sources); listing it again would evaluate it twice")
+        used = [self.evaluate.goal_source, *extra, *self.ablations.goal_sources]
         if self.goals.extra_seeds:
             used.append(self.goals.seed_source)
         missing = [s for s in used if s not in self.goals.sources]

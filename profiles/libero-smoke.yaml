@@ -17,6 +17,7 @@ evaluate:
   trials_per_task: 1
   workers: 1
   goal_source: ours
+  extra_goal_sources: []
 ablations:
   benchmark: libero
   variants: []

@@ -23,6 +23,7 @@ editor:
 evaluate:
   benchmarks: [tabletop]
   goal_source: ours
+  extra_goal_sources: []
   trials_per_task: 24
   workers: 8
 ablations:

@@ -23,4 +23,4 @@ evaluate:
 ablations:
   backbone: mini-cogact
   variants: [film]
-  goal_sources: [ours]
+  goal_sources: []              # ours: evaluate.extra_goal_sources

@@ -29,6 +29,7 @@ STAGES = {
     "pretrain": "tasks.policy:pretrain",
     "finetune": "tasks.policy:finetune",
     "evaluate": "tasks.evaluate:evaluate",
+    "goal_info": "tasks.goal_info:goal_info",
     "report": "tasks.report:report_stage",
 }
 

@@ -37,7 +37,7 @@ def source_context(params: Params) -> SourceContext:
 def evaluation_specs(params: Params, source: str, seed: int) -> list:
     """The episodes whose goals an evaluate stage will read: every benchmark and setting for the main
     results' goals, the ablation benchmark and setting alone for the ablations' other sources and seeds."""
-    main = source == params.evaluate.goal_source and seed == params.goals.seed
+    main = source in (params.evaluate.goal_source, *params.evaluate.extra_goal_sources) and seed == params.goals.seed
     benchmarks = params.evaluate.benchmarks if main else [params.ablations.benchmark]
     return [spec for benchmark in benchmarks
             for spec in eval_specs(benchmark, params.benchmarks[benchmark].task_families,

@@ -47,6 +47,13 @@ def test_unknown_variant_reference_is_named():
         validate_params(raw)
 
 
+def test_extra_goal_sources_may_not_repeat_an_evaluated_source():
+    for clash in ({"evaluate": {"extra_goal_sources": ["gt"]}},
+                  {"ablations": {"goal_sources": ["degraded", "ours"]}}):
+        with pytest.raises(ConfigError, match=r"evaluate\.extra_goal_sources: \['(gt|ours)'\] already evaluated"):
+            validate_params(deep_merge(RAW, clash))
+
+
 def test_unknown_profile_lists_known(tmp_path):
     with pytest.raises(ConfigError, match="known profiles"):
         load_params(ROOT / "params.yaml", "nope")
