@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -64,27 +65,46 @@ def edit_quality(goals: np.ndarray, gt_goals: np.ndarray) -> dict[str, float]:
             "feature_cosine": float(feature_cosine(goals, gt_goals).mean()), "n": int(len(goals))}
 
 
+def grid_rows(tasks: list[str] | None, count: int, rows: int) -> list[int]:
+    """Which episodes a grid shows: round-robin over the tasks (first-appearance order) so every task has a
+    row, `rows` rows or one per task if there are more tasks; the first `rows` episodes without tasks."""
+    if not tasks:
+        return list(range(min(rows, count)))
+    by_task: dict[str, list[int]] = {}
+    for i, task in enumerate(tasks[:count]):
+        by_task.setdefault(task, []).append(i)
+    picked, depth = [], 0
+    while len(picked) < min(max(rows, len(by_task)), count):
+        picked += [group[depth] for group in by_task.values() if depth < len(group)]
+        depth += 1
+    return sorted(picked[:max(rows, len(by_task))])
+
+
 def save_goal_grid(observations: np.ndarray, goals: np.ndarray, gt_goals: np.ndarray, path: str | Path,
-                   instructions: list[str] | None = None, rows: int = 6, title: str = "") -> Path:
-    """A PNG grid, one row per episode: observation | generated goal | GT goal."""
-    rows = min(rows, len(goals))
-    fig, axes = plt.subplots(rows, 3, figsize=(6, 2.1 * rows), squeeze=False)
-    for row in range(rows):
-        for col, (image, label) in enumerate(zip((observations[row], goals[row], gt_goals[row]),
+                   instructions: list[str] | None = None, rows: int = 6, title: str = "",
+                   tasks: list[str] | None = None) -> Path:
+    """A PNG grid, one row per episode: observation | generated goal | GT goal, the episode's task and
+    instruction written (wrapped, horizontal) left of its row; with `tasks`, every task has a row."""
+    picked = grid_rows(tasks, len(goals), rows)
+    fig, axes = plt.subplots(len(picked), 3, figsize=(8.0, 2.1 * len(picked) + 0.4), squeeze=False,
+                             layout="constrained")
+    for row, index in enumerate(picked):
+        for col, (image, label) in enumerate(zip((observations[index], goals[index], gt_goals[index]),
                                                  ("observation", "generated goal", "GT goal"))):
             ax = axes[row, col]
             ax.imshow(image)
             ax.set_xticks([]), ax.set_yticks([])
             if row == 0:
-                ax.set_title(label, fontsize=9)
-        if instructions:
-            axes[row, 0].set_ylabel(instructions[row], fontsize=6, wrap=True)
+                ax.set_title(label, fontsize=10)
+        label = [tasks[index]] if tasks else []
+        label += textwrap.wrap(instructions[index], 24) if instructions else []
+        if label:
+            axes[row, 0].set_ylabel("\n".join(label), fontsize=9, rotation=0, ha="right", va="center", labelpad=8)
     if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+        fig.suptitle(title, fontsize=11)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=100, bbox_inches="tight")
     plt.close(fig)
     return path
 
@@ -112,5 +132,5 @@ def measure_edit_quality(triples, sources: list, seed: int, grid_dir: str | Path
         goals = np.stack(goals)
         results[source.name] = edit_quality(goals, triples.last)
         save_goal_grid(triples.first, goals, triples.last, Path(grid_dir) / f"{source.name}.png",
-                       triples.instructions, rows, title=f"{source.name} (seed {seed})")
+                       triples.instructions, rows, title=f"{source.name} (seed {seed})", tasks=triples.tasks)
     return results

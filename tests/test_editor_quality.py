@@ -44,3 +44,13 @@ def test_goal_grid_writes_rows(tmp_path):
     path = save_goal_grid(images, images, images, tmp_path / "g.png", ["a", "b", "c", "d"], rows=2, title="t")
     assert Image.open(path).size[1] < Image.open(save_goal_grid(images, images, images, tmp_path / "h.png",
                                                                 rows=4)).size[1]
+
+
+def test_goal_grid_covers_every_task():
+    from gift_core.quality import grid_rows
+
+    tasks = ["pick"] * 5 + ["move_near"] * 5 + ["drawer", "stack", "stack"]
+    assert sorted(tasks[i] for i in grid_rows(tasks, len(tasks), 6)) == sorted(
+        ["pick", "pick", "move_near", "move_near", "drawer", "stack"])
+    assert {tasks[i] for i in grid_rows(tasks, len(tasks), 2)} == {"pick", "move_near", "drawer", "stack"}
+    assert grid_rows(None, 13, 6) == list(range(6))
