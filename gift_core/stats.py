@@ -94,6 +94,15 @@ def difference_interval(outcomes: np.ndarray, a: int, b: int, resamples: int = B
     return percentile_interval(outcomes[a].mean() - outcomes[b].mean(), samples[0] - samples[1])
 
 
+def paired_correlation(outcomes: np.ndarray, a: int, b: int) -> float:
+    """Correlation of policy a's and b's outcomes on the same seed, within task (each task's mean removed):
+    the rho that `trials_needed` assumes. nan when either policy's outcomes do not vary within a task."""
+    x = outcomes[a] - outcomes[a].mean(axis=1, keepdims=True)
+    y = outcomes[b] - outcomes[b].mean(axis=1, keepdims=True)
+    scale = math.sqrt((x * x).sum() * (y * y).sum())
+    return float((x * y).sum() / scale) if scale else float("nan")
+
+
 def sample_paired(p_a: float, p_b: float, correlation: float, shape: tuple[int, ...],
                   rng: np.random.Generator) -> np.ndarray:
     """(2, *shape) paired Bernoulli outcomes with success rates p_a, p_b and the given correlation of the

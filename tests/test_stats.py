@@ -66,6 +66,11 @@ def test_pairing_by_seed_narrows_the_interval_on_correlated_outcomes():
     assert paired.high - paired.low < 0.75 * (unpaired.high - unpaired.low), (paired, unpaired)
 
 
+def test_paired_correlation_recovers_the_simulated_rho():
+    outcomes = stats.sample_paired(0.6, 0.5, 0.4, (4, 2000), np.random.default_rng(4))
+    assert stats.paired_correlation(outcomes, 0, 1) == pytest.approx(0.4, abs=0.05)
+
+
 def test_bootstrap_is_reproducible_and_covers_the_average():
     rng = np.random.default_rng(3)
     outcomes = (rng.random((3, 4, 24)) < [[[0.2]], [[0.5]], [[0.8]]]).astype(float)
