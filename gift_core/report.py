@@ -105,7 +105,12 @@ def average_value(m: dict | None, setting: str, tasks: list[str]) -> Value:
     if not m:
         return None
     outcomes = stats.paired_outcomes([m["episodes"]], setting, tasks) if m["episodes"] else None
-    return stats.average_intervals(outcomes)[0] if outcomes is not None else m["success_mean"]
+    return stats.average_intervals(outcomes)[0] if outcomes is not None else _task_mean(m, tasks)
+
+
+def _task_mean(m: dict, tasks: list[str]) -> float | None:
+    rates = [m["success"][t] for t in tasks if t in m["success"]]
+    return float(np.mean(rates)) if rates else None
 
 
 def difference_values(a: dict | None, b: dict | None, setting: str, tasks: list[str]) -> list[Value]:
@@ -224,7 +229,7 @@ def seed_robustness(runs, backbone, benchmark, setting, tasks, source, seeds: li
     table = _columns_table("seed_robustness", title, found, setting, tasks, "Task",
                            ("Mean ± Std (population, ddof=0)",))
     for row, task in zip(table.rows, tasks + ["Avg."]):
-        values = [(m["success_mean"] if task == "Avg." else m["success"].get(task)) if m else None
+        values = [(_task_mean(m, tasks) if task == "Avg." else m["success"].get(task)) if m else None
                   for m in found.values()]
         present = 100.0 * np.array([v for v in values if v is not None])
         row.append(f"{present.mean():.1f} ± {present.std(ddof=0):.1f}" if len(present) > 1 else "n/a")

@@ -115,6 +115,10 @@ def test_seed_table_uses_population_std(tmp_path):
     assert table.header[-1] == "Mean ± Std (population, ddof=0)"
     means = [100 * runs[("mini-cogact", "gift", "tabletop", "visual_matching", "ours", s)]["success_mean"]
              for s in (42, 22, 62)]
+    pick = [100 * runs[("mini-cogact", "gift", "tabletop", "visual_matching", "ours", s)]["success"]["pick"]
+            for s in (42, 22, 62)]
+    two = report.seed_robustness(runs, "mini-cogact", "tabletop", "visual_matching", ["pick"], "ours", [42, 22, 62])
+    assert two.rows[-1][-1] == f"{np.mean(pick):.1f} ± {np.std(pick):.1f}"   # Avg. over the table's tasks
     assert table.rows[-1][-1] == f"{np.mean(means):.1f} ± {np.std(means):.1f}"
     assert np.std(means) != pytest.approx(np.std(means, ddof=1))
     assert all("[" in c for c in table.rows[0][1:4])
