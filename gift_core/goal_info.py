@@ -49,7 +49,8 @@ def _condition_errors(policy: MiniVLA, data: FrameDataset, goal_frames: torch.Te
         for start in range(0, len(data), batch_size):
             index = torch.arange(start, min(start + batch_size, len(data)))
             batch = data.batch(index, use_goals=False)
-            batch["f_g"] = batch["f_t"] if goal_frames is None else data.features.image_features[goal_frames[index]].float()
+            goal = batch["f_t"] if goal_frames is None else data.features.image_features[goal_frames[index]]
+            batch["f_g"] = goal.float()
             predicted = policy.predict_chunk(batch["f_t"], batch["text"], batch["state"], batch["f_g"], sample_noise)
             target = policy.normalize_actions(batch["actions"]).clamp(-1, 1)
             errors.append((policy.normalize_actions(predicted) - target).abs().mean(dim=(1, 2)))

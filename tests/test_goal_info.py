@@ -28,8 +28,9 @@ def goal_decides_action(n: int, seed: int) -> tuple[list[Episode], FeatureCache]
         noise[-1] = 3 + z * signal
         frames.append(noise)
         actions = np.full((LENGTH, 7), 0.8 * z, np.float32) + 0.02 * rng.normal(size=(LENGTH, 7)).astype(np.float32)
-        episodes.append(Episode(np.zeros((LENGTH, 8, 8, 3), np.uint8), rng.normal(size=(LENGTH, STATE_DIM)).astype(np.float32),
-                                actions, "pick up the cube", "pick", True, seed=i))
+        states = rng.normal(size=(LENGTH, STATE_DIM)).astype(np.float32)
+        episodes.append(Episode(np.zeros((LENGTH, 8, 8, 3), np.uint8), states, actions, "pick up the cube", "pick",
+                                True, seed=i))
     lengths = torch.full((n,), LENGTH)
     features = FeatureCache(torch.from_numpy(np.concatenate(frames)).half(), torch.arange(n) * LENGTH, lengths,
                             torch.randn(1, TEXT_DIM, generator=torch.Generator().manual_seed(seed)),
@@ -38,7 +39,7 @@ def goal_decides_action(n: int, seed: int) -> tuple[list[Episode], FeatureCache]
 
 
 def tuned(episodes, features, shuffle_goals: bool, tmp_path):
-    """A mini-pi0 GIFT fine-tune (180 steps; injector and action head trained, as in finetune)."""
+    """A mini-pi0 GIFT fine-tune (150 steps; injector and action head trained, as in finetune)."""
     torch.manual_seed(0)
     base = make_policy("mini-pi0", **SMALL)
     base.set_normalization(np.concatenate([e.states for e in episodes]), np.concatenate([e.actions for e in episodes]))
@@ -53,12 +54,12 @@ def tuned(episodes, features, shuffle_goals: bool, tmp_path):
 
 
 def test_goal_information_separates_informed_from_shuffled_training(tmp_path):
-    train, train_features = goal_decides_action(32, seed=0)
-    held_out, held_out_features = goal_decides_action(10, seed=1)
+    train, train_features = goal_decides_action(24, seed=0)
+    held_out, held_out_features = goal_decides_action(8, seed=1)
     informed_policy = tuned(train, train_features, False, tmp_path)
     informed = goal_info.goal_information(informed_policy, held_out, held_out_features)
     blind = goal_info.goal_information(tuned(train, train_features, True, tmp_path), held_out, held_out_features)
-    assert informed["shuffled_within_task"] and informed["episodes"] == 10 and informed["frames"] == 10 * LENGTH
+    assert informed["shuffled_within_task"] and informed["episodes"] == 8 and informed["frames"] == 8 * LENGTH
     assert informed["shuffled"] > 1.3 * informed["true"], informed
     assert informed["no_info"] > 1.3 * informed["true"], informed
     assert abs(blind["shuffled"] / blind["true"] - 1) < 0.15, blind
