@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 
 from transformers import CLIPTokenizer
-from transformers.models.clip.tokenization_clip import bytes_to_unicode
+from transformers.convert_slow_tokenizer import bytes_to_unicode
 
 N_MERGES = 49152 - 256 - 2
 VOCAB_SIZE = 49408
@@ -47,5 +47,6 @@ def write_clip_vocab(out_dir: Path) -> tuple[Path, Path]:
 
 
 def build_clip_tokenizer(work_dir: Path, model_max_length: int = 77) -> CLIPTokenizer:
-    vocab_path, merges_path = write_clip_vocab(work_dir)
-    return CLIPTokenizer(vocab_file=str(vocab_path), merges_file=str(merges_path), model_max_length=model_max_length)
+    write_clip_vocab(work_dir)
+    # from_pretrained reads vocab.json + merges.txt on transformers 4.x and 5.x alike (their __init__ signatures differ)
+    return CLIPTokenizer.from_pretrained(str(work_dir), model_max_length=model_max_length)
