@@ -74,7 +74,7 @@ def make_config() -> PI05Config:
         device="cpu", push_to_hub=False)
 
 
-def quantile_stats(dim: int) -> dict:
+def unit_stats(dim: int) -> dict:
     return {"q01": -torch.ones(dim), "q99": torch.ones(dim), "mean": torch.zeros(dim), "std": torch.ones(dim),
             "min": -torch.ones(dim), "max": torch.ones(dim)}
 
@@ -87,7 +87,7 @@ def main() -> None:
     policy = PI05Policy(config)
     print(f"built PI05Policy: {sum(p.numel() for p in policy.parameters()):,} params "
           f"in {time.perf_counter() - start:.2f}s")
-    pre, post = make_processors(config, {STATE: quantile_stats(STATE_DIM), ACTION: quantile_stats(ACTION_DIM)},
+    pre, post = make_processors(config, {STATE: unit_stats(STATE_DIM), ACTION: unit_stats(ACTION_DIM)},
                                 local_tokenizer())
 
     pg = policy.model.paligemma_with_expert.paligemma.model
