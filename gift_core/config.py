@@ -141,6 +141,7 @@ class EvaluateParams(Section):
     trials_per_task: int = Field(ge=1)
     seed_offset: int = Field(ge=0)
     workers: int = Field(ge=1)
+    envs_per_worker: int = Field(8, ge=1)   # episodes each worker steps in lockstep (speed only)
     policies: list[str] = Field(min_length=1)
     goal_source: GoalSource = "ours"
 

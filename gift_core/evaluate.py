@@ -3,10 +3,18 @@
 Trial i of every task uses seed `seed_offset + i` (the dataset uses `dataset.seed + i`, so a large
 offset keeps evaluation episodes disjoint from training ones). Rollouts fan out over `workers` spawned
 processes, each loading the policy once; a tqdm bar tracks the episodes.
+
+Each worker steps `envs_per_worker` episodes in lockstep (`rollout_episodes`): one policy call per step
+for all of them (`act_batch`: one image-encoder, trunk and head forward for the stacked batch), envs kept
+and reset with the next seed instead of built per episode, and a frame rendered only on the steps where
+the policy reads it (it executes action chunks open-loop). Each episode keeps its own noise generator
+seeded by its seed, so the records equal those of `rollout`, the one-episode-at-a-time path.
 """
 
 from __future__ import annotations
 
+import functools
+import inspect
 import multiprocessing
 import os
 import time
@@ -75,17 +83,127 @@ def rollout(policy: MiniVLA, spec: EpisodeSpec, goal_image: np.ndarray | None = 
         env.close()
 
 
+class OneAtATime:
+    """The batched interface over a policy that only has reset_episode / act: one episode per wave."""
+
+    def __init__(self, policy) -> None:
+        self.policy = policy
+
+    def reset_episodes(self, instructions, goal_images, seeds) -> None:
+        (instruction,), (goal_image,), (seed,) = instructions, goal_images, seeds
+        self.policy.reset_episode(instruction, goal_image, seed=seed)
+
+    def act_batch(self, observations):
+        return [None if obs is None else self.policy.act(obs) for obs in observations]
+
+    def needs_images(self) -> list[bool]:
+        return [True]
+
+
+def batched(policy):
+    """(policy with the batched interface, episodes per wave): the policy itself if it has act_batch."""
+    return (policy, None) if hasattr(policy, "act_batch") else (OneAtATime(policy), 1)
+
+
+@functools.lru_cache(maxsize=None)
+def _skips_render(env_class: type) -> bool:
+    return "render" in inspect.signature(env_class.step).parameters
+
+
+def env_step(env, action, render: bool):
+    """env.step, leaving the frame unrendered where the env allows it and the policy will not read it."""
+    return env.step(action) if render or not _skips_render(type(env)) else env.step(action, render=False)
+
+
+def warm_up(policy, env, spec: EpisodeSpec, goal_image: np.ndarray | None) -> float:
+    """Load the frozen encoders and run one step outside any timing, for every policy alike. Returns seconds."""
+    start = time.perf_counter()
+    obs, info = env.reset(seed=spec.seed)
+    policy.reset_episode(info["instruction"], goal_image, seed=spec.seed)
+    policy.act(obs)
+    return time.perf_counter() - start
+
+
+def rollout_episodes(policy, specs: list[EpisodeSpec], goals: Mapping[str, np.ndarray] | None = None,
+                     image_size: int = 128, max_steps: int | None = None, envs_per_worker: int = 8,
+                     progress: bool = False) -> tuple[list[EpisodeResult], float]:
+    """Every spec, in waves of `envs_per_worker` episodes stepped in lockstep (see the module docstring).
+    Returns the results in spec order and the warm-up seconds. A wave's policy time is shared equally
+    among the episodes still running at each call."""
+    policy_batch, wave_size = batched(policy)
+    wave_size = wave_size or envs_per_worker
+    goal_of = (lambda s: None) if goals is None else (lambda s: goals[s.key])
+    pool: dict[tuple, list] = defaultdict(list)   # (task, setting) -> envs free for the next wave
+    results: list[EpisodeResult] = []
+    bar = tqdm(total=len(specs), desc=f"rollouts x{wave_size}", disable=not progress)
+    warmup = 0.0
+    try:
+        for begin in range(0, len(specs), wave_size):
+            wave = specs[begin:begin + wave_size]
+            envs = [pool[(s.task, s.setting)].pop() if pool[(s.task, s.setting)]
+                    else make_env(s.benchmark, s.task, s.setting, image_size) for s in wave]
+            if begin == 0:
+                warmup = warm_up(policy, envs[0], wave[0], goal_of(wave[0]))
+            results.extend(_run_wave(policy_batch, envs, wave, [goal_of(s) for s in wave], max_steps))
+            bar.update(len(wave))
+            for env, spec in zip(envs, wave):
+                pool[(spec.task, spec.setting)].append(env)
+            later = {(s.task, s.setting) for s in specs[begin + wave_size:]}
+            for key in [k for k in pool if k not in later]:
+                for env in pool.pop(key):
+                    env.close()
+    finally:
+        bar.close()
+        for env in (e for envs in pool.values() for e in envs):
+            env.close()
+    return results, warmup
+
+
+def _run_wave(policy, envs: list, specs: list[EpisodeSpec], goal_images: list, max_steps: int | None) -> list[EpisodeResult]:
+    n = len(specs)
+    env_seconds, policy_seconds = [0.0] * n, [0.0] * n
+    observations, instructions = [], []
+    for i, (env, spec) in enumerate(zip(envs, specs)):
+        start = time.perf_counter()
+        obs, info = env.reset(seed=spec.seed)
+        env_seconds[i] += time.perf_counter() - start
+        observations.append(obs); instructions.append(info["instruction"])
+    start = time.perf_counter()
+    policy.reset_episodes(instructions, goal_images, [s.seed for s in specs])
+    goal_seconds = [(time.perf_counter() - start) / n] * n
+    policy_seconds = list(goal_seconds)
+    lengths, success, active = [0] * n, [False] * n, [True] * n
+    while any(active):
+        start = time.perf_counter()
+        actions = policy.act_batch([obs if running else None for obs, running in zip(observations, active)])
+        share = (time.perf_counter() - start) / sum(active)
+        render = policy.needs_images()
+        for i in (i for i in range(n) if active[i]):
+            policy_seconds[i] += share
+            start = time.perf_counter()
+            observations[i], _, terminated, truncated, info = env_step(envs[i], actions[i], render[i])
+            env_seconds[i] += time.perf_counter() - start
+            lengths[i] += 1
+            success[i] = bool(info["success"])
+            active[i] = not (terminated or truncated or lengths[i] == max_steps)
+    return [EpisodeResult(s.key, s.task, s.setting, s.seed, success[i], lengths[i], policy_seconds[i],
+                          goal_seconds[i], policy_seconds[i] + env_seconds[i]) for i, s in enumerate(specs)]
+
+
 _WORKER: dict = {}
 
 
-def _init_worker(policy_dir: str, image_size: int, max_steps: int | None) -> None:
+def _init_worker(policy_dir: str, image_size: int, max_steps: int | None, envs_per_worker: int,
+                 progress: bool) -> None:
     torch.set_num_threads(1)   # one core per worker: oversubscribed threads are many times slower
-    _WORKER.update(policy=load_policy(policy_dir), image_size=image_size, max_steps=max_steps)
+    _WORKER.update(policy=load_policy(policy_dir), image_size=image_size, max_steps=max_steps,
+                   envs_per_worker=envs_per_worker, progress=progress)
 
 
-def _run_one(job: tuple[EpisodeSpec, np.ndarray | None]) -> EpisodeResult:
-    spec, goal = job
-    return rollout(_WORKER["policy"], spec, goal, _WORKER["image_size"], _WORKER["max_steps"])
+def _run_jobs(job: tuple[list[EpisodeSpec], dict | None]) -> tuple[list[EpisodeResult], float]:
+    specs, goals = job
+    return rollout_episodes(_WORKER["policy"], specs, goals, _WORKER["image_size"], _WORKER["max_steps"],
+                            _WORKER["envs_per_worker"], _WORKER["progress"])
 
 
 def summarize(results: list[EpisodeResult]) -> dict:
@@ -110,18 +228,25 @@ def summarize(results: list[EpisodeResult]) -> dict:
 
 
 def evaluate(policy_dir: str | Path, specs: list[EpisodeSpec], goals: Mapping[str, np.ndarray] | None = None,
-             workers: int = 1, image_size: int = 128, max_steps: int | None = None, progress: bool = True) -> dict:
+             workers: int = 1, image_size: int = 128, max_steps: int | None = None, progress: bool = True,
+             envs_per_worker: int = 8) -> dict:
     """Roll out the saved policy on every spec; `goals` maps EpisodeSpec.key -> uint8 (H, W, 3) goal image
-    (None for base / baseline policies). Returns `summarize(...)` plus the per-episode records."""
+    (None for base / baseline policies). Each of `workers` spawned processes steps `envs_per_worker`
+    episodes in lockstep. Returns `summarize(...)` plus the per-episode records and the warm-up seconds."""
     if goals is not None:
         missing = [s.key for s in specs if s.key not in goals]
         if missing:
             raise KeyError(f"no goal image for {len(missing)} episode(s), e.g. {missing[:3]}")
-    jobs = [(spec, None if goals is None else np.asarray(goals[spec.key], dtype=np.uint8)) for spec in specs]
+    ordered = sorted(specs, key=lambda s: (s.setting, s.task, s.seed))   # a wave's envs mostly share a task
+    waves = [ordered[i:i + envs_per_worker] for i in range(0, len(ordered), envs_per_worker)]
+    jobs = [(part, None if goals is None else {s.key: np.asarray(goals[s.key], dtype=np.uint8) for s in part})
+            for part in (sum(waves[w::workers], []) for w in range(min(workers, len(waves))))]
     context = multiprocessing.get_context("spawn")
     os.environ.setdefault("MUJOCO_GL", "egl")
-    with context.Pool(workers, initializer=_init_worker, initargs=(str(policy_dir), image_size, max_steps)) as pool:
-        results = list(tqdm(pool.imap_unordered(_run_one, jobs), total=len(jobs), desc=f"eval {Path(policy_dir).name}",
-                            disable=not progress))
+    results, warmups = [], []
+    with context.Pool(len(jobs), initializer=_init_worker,
+                      initargs=(str(policy_dir), image_size, max_steps, envs_per_worker, progress)) as pool:
+        for part, warmup in pool.imap_unordered(_run_jobs, jobs):
+            results.extend(part); warmups.append(warmup)
     results.sort(key=lambda r: (r.setting, r.task, r.seed))
-    return {**summarize(results), "records": [asdict(r) for r in results]}
+    return {**summarize(results), "records": [asdict(r) for r in results], "warmup_seconds": max(warmups)}

@@ -22,8 +22,10 @@ from tasks.tracking import stage_run, write_metrics
 
 @task(name="rollout-shard", task_run_name="rollouts {shard_index}", retries=1, retry_delay_seconds=2,
       cache_policy=NO_CACHE)
-def rollout_shard(policy_dir: str, specs: list, goals: dict | None, image_size: int, shard_index: int) -> dict:
-    return rollouts.evaluate(policy_dir, specs, goals, workers=1, image_size=image_size, progress=True)
+def rollout_shard(policy_dir: str, specs: list, goals: dict | None, image_size: int, envs_per_worker: int,
+                  shard_index: int) -> dict:
+    return rollouts.evaluate(policy_dir, specs, goals, workers=1, image_size=image_size, progress=True,
+                             envs_per_worker=envs_per_worker)
 
 
 def shard(items: list, count: int) -> list[list]:
@@ -42,7 +44,8 @@ def run_rollouts(params: Params, policy_dir: str, specs: list, goals: dict | Non
     def evaluate_rollouts() -> list[dict]:
         shards = shard(specs, workers)
         futures = rollout_shard.map(unmapped(policy_dir), shards, unmapped(goals),
-                                    unmapped(params.dataset.image_size), list(range(len(shards))))
+                                    unmapped(params.dataset.image_size), unmapped(params.evaluate.envs_per_worker),
+                                    list(range(len(shards))))
         return [f.result() for f in futures]
 
     records = [r for part in evaluate_rollouts() for r in part["records"]]

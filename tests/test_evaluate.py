@@ -1,10 +1,11 @@
 """Evaluation on the real tabletop benchmark: specs, closed-loop rollouts, parallel evaluation."""
 
+import numpy as np
 import pytest
 import torch
 
-from gift_core.encoders import image_encoder
-from gift_core.evaluate import eval_specs, evaluate, rollout
+from gift_core.encoders import image_encoder, text_encoder
+from gift_core.evaluate import eval_specs, evaluate, rollout, rollout_episodes
 from gift_core.policies import make_policy
 from gift_core.sim.rollout import first_observation, run_expert
 from policy_data import SMALL
@@ -64,3 +65,97 @@ def test_parallel_evaluation_of_base_and_gift_policies(tmp_path):
         assert all(0 < r["length"] <= 40 for r in result["records"])
     # at initialisation GIFT acts exactly as its base, so the rollouts coincide
     assert [r["length"] for r in results["base"]["records"]] == [r["length"] for r in results["gift"]["records"]]
+
+
+class Recorder:
+    """Forwards a policy's per-episode (and, with `batched`, lockstep) calls, recording each episode's actions
+    by (instruction, seed) and whether the frozen encoders were loaded at every timed reset."""
+
+    def __init__(self, policy, batched: bool = True) -> None:
+        self.policy, self.actions, self.keys, self.loaded_at_reset = policy, {}, [], []
+        if batched:
+            self.reset_episodes, self.act_batch, self.needs_images = self._reset_episodes, self._act_batch, policy.needs_images
+
+    def _start(self, instructions, seeds) -> None:
+        self.keys = list(zip(instructions, seeds))
+        self.actions.update({key: [] for key in self.keys})
+        self.loaded_at_reset.append((image_encoder.cache_info().currsize, text_encoder.cache_info().currsize))
+
+    def reset_episode(self, instruction, goal_image=None, seed=0):
+        self._start([instruction], [seed])
+        self.policy.reset_episode(instruction, goal_image, seed=seed)
+
+    def act(self, obs):
+        action = self.policy.act(obs)
+        self.actions[self.keys[0]].append(action)
+        return action
+
+    def _reset_episodes(self, instructions, goal_images, seeds):
+        self._start(instructions, seeds)
+        self.policy.reset_episodes(instructions, goal_images, seeds)
+
+    def _act_batch(self, observations):
+        actions = self.policy.act_batch(observations)
+        for key, action in zip(self.keys, actions):
+            if action is not None:
+                self.actions[key].append(action)
+        return actions
+
+
+def goal_policy(family: str, state_dim: int):
+    torch.manual_seed(0)
+    policy = make_policy(family, **{**SMALL, "state_dim": state_dim}).with_goal_injection().eval()
+    torch.nn.init.normal_(policy.injector.zero_conv.weight, std=0.05)   # a goal path that changes the actions
+    return policy
+
+
+def same_actions(first: dict, second: dict, exact: bool, steps: int | None = None) -> bool:
+    close = np.array_equal if exact else (lambda a, b: np.allclose(a, b, rtol=0, atol=1e-5))
+    return first.keys() == second.keys() and all(
+        close(np.stack(first[key][:steps]), np.stack(second[key][:steps])) for key in first)
+
+
+@pytest.mark.parametrize("family", ["mini-openvla", "mini-cogact", "mini-pi0"])
+def test_lockstep_rollouts_equal_one_episode_at_a_time(family):
+    """Same seeds, same success and length per episode: lockstep waves of 3 envs (reused across waves,
+    frames skipped where unread, one noise generator per episode) vs the per-episode path. The actions of
+    greedy mini-openvla match bit for bit; the sampled heads' first chunk within float rounding of a
+    batched matmul (later steps of these random-weight policies then drift apart chaotically). Without
+    the batched methods (the per-env fallback: reused envs, skipped frames) every action matches exactly."""
+    specs = eval_specs("tabletop", ["pick", "drawer"], ["visual_matching"], 2, 100_000)
+    goals = {s.key: first_observation(s)[0]["image"] for s in specs}
+    old = Recorder(goal_policy(family, 7))
+    records = [(r.key, r.success, r.length) for r in (rollout(old, s, goals[s.key], max_steps=24) for s in specs)]
+    new = Recorder(goal_policy(family, 7))
+    results, _ = rollout_episodes(new, specs, goals, max_steps=24, envs_per_worker=3)
+    assert [(r.key, r.success, r.length) for r in results] == records
+    assert same_actions(old.actions, new.actions, exact=family == "mini-openvla",
+                        steps=None if family == "mini-openvla" else 4)
+    if family == "mini-cogact":
+        fallback = Recorder(goal_policy(family, 7), batched=False)
+        results, _ = rollout_episodes(fallback, specs, goals, max_steps=24, envs_per_worker=3)
+        assert [(r.key, r.success, r.length) for r in results] == records
+        assert same_actions(old.actions, fallback.actions, exact=True)
+
+
+def test_lockstep_metaworld_rollouts_equal_one_episode_at_a_time():
+    specs = eval_specs("metaworld", ["reach-v3"], ["visual_matching"], 2, 100_000)
+    old, new = Recorder(goal_policy("mini-cogact", 8)), Recorder(goal_policy("mini-cogact", 8))
+    goals = {s.key: first_observation(s)[0]["image"] for s in specs}
+    records = [rollout(old, s, goals[s.key], max_steps=12) for s in specs]
+    results, _ = rollout_episodes(new, specs, goals, max_steps=12, envs_per_worker=2)
+    assert [(r.success, r.length) for r in results] == [(r.success, r.length) for r in records]
+    assert same_actions(old.actions, new.actions, exact=False, steps=4)
+
+
+def test_encoders_load_before_timing_for_base_and_gift():
+    """The warm-up loads the frozen encoders (and runs one step) before any timed call, base and GIFT alike."""
+    spec = eval_specs("tabletop", ["pick"], ["visual_matching"], 1, 100_000)[0]
+    goal = first_observation(spec)[0]["image"]
+    base = make_policy("mini-openvla", **FIELDS).eval()
+    for policy, goals in ((base, None), (base.with_goal_injection().eval(), {spec.key: goal})):
+        image_encoder.cache_clear(), text_encoder.cache_clear()
+        recorder = Recorder(policy)
+        (result,), warmup = rollout_episodes(recorder, [spec], goals, max_steps=8)
+        assert recorder.loaded_at_reset == [(0, 0), (1, 1)]   # warm-up found nothing loaded; the timed reset did
+        assert warmup > 0 and result.length == 8

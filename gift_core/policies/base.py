@@ -70,6 +70,14 @@ def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
     return torch.cat([angles.sin(), angles.cos()], dim=-1)
 
 
+def initial_noise(shape: tuple[int, ...], generator: torch.Generator | list[torch.Generator] | None) -> torch.Tensor:
+    """Standard normal noise (B, ...): from one generator, or row i from generator[i] (one per episode of a
+    batch, so each row draws what a lone episode with that generator would)."""
+    if isinstance(generator, list):
+        return torch.stack([torch.randn(shape[1:], generator=g) for g in generator])
+    return torch.randn(shape, generator=generator)
+
+
 def atomic_write(path: Path, write) -> None:
     """Write a file through `write(tmp_path)` then rename it into place."""
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
@@ -101,7 +109,8 @@ class MiniVLA(nn.Module):
         self.register_buffer("action_high", torch.ones(config.action_dim))
         self.register_buffer("state_mean", torch.zeros(config.state_dim))
         self.register_buffer("state_std", torch.ones(config.state_dim))
-        self._episode: dict = {}
+        self._episodes: list[dict] = []
+        self._texts: dict[str, torch.Tensor] = {}
 
     # ---- family hooks -------------------------------------------------------------------------------
     def query_count(self) -> int:
@@ -204,30 +213,55 @@ class MiniVLA(nn.Module):
     # ---- rollout ------------------------------------------------------------------------------------
     def reset_episode(self, instruction: str, goal_image: np.ndarray | None = None, seed: int = 0) -> None:
         """Cache the episode's text embedding and F_g (encoded once here, reused at every step)."""
-        if self.injector is not None and goal_image is None:
-            raise ValueError("this GIFT policy needs a goal image at reset_episode, got None")
-        if self.injector is None and goal_image is not None:
-            raise ValueError("this policy has no goal injector; pass goal_image=None")
-        self._episode = {
-            "text": encode_texts([instruction]),
-            "f_g": encode_images(goal_image[None]) if goal_image is not None else None,
-            "queue": deque(),
-            "generator": torch.Generator().manual_seed(seed),
-        }
+        self.reset_episodes([instruction], [goal_image], [seed])
 
-    @torch.inference_mode()
     def act(self, obs: dict) -> np.ndarray:
         """One env action. Runs the image encoder and trunk once per chunk, then executes it open-loop."""
-        if not self._episode:
-            raise RuntimeError("call reset_episode() before act()")
-        queue = self._episode["queue"]
-        if not queue:
-            f_t = encode_images(obs["image"][None])
-            state = torch.as_tensor(obs["state"], dtype=torch.float32)[None]
-            chunk = self.predict_chunk(f_t, self._episode["text"], state, self._episode["f_g"],
-                                       self._episode["generator"])
-            queue.extend(chunk[0, :self.config.n_action_steps].numpy())
-        return queue.popleft().astype(np.float32)
+        return self.act_batch([obs])[0]
+
+    # ---- batched rollout: N episodes in lockstep, one encoder and trunk forward per step for all ----
+    def reset_episodes(self, instructions: list[str], goal_images: list[np.ndarray | None],
+                       seeds: list[int]) -> None:
+        """Start one episode per slot: slot i has instructions[i], goal_images[i] and its own noise
+        generator seeded with seeds[i], so its sampled actions are those of a lone episode of that seed."""
+        if self.injector is not None and any(g is None for g in goal_images):
+            raise ValueError("this GIFT policy needs a goal image at reset_episode, got None")
+        if self.injector is None and any(g is not None for g in goal_images):
+            raise ValueError("this policy has no goal injector; pass goal_image=None")
+        f_g = encode_images(np.stack(goal_images)) if self.injector is not None else None
+        self._episodes = [{"text": self._instruction_embedding(text), "f_g": None if f_g is None else f_g[i:i + 1],
+                           "queue": deque(), "generator": torch.Generator().manual_seed(seed)}
+                          for i, (text, seed) in enumerate(zip(instructions, seeds))]
+
+    def _instruction_embedding(self, instruction: str) -> torch.Tensor:
+        """(1, 384), each instruction encoded alone (unpadded) once per process."""
+        if instruction not in self._texts:
+            self._texts[instruction] = encode_texts([instruction])
+        return self._texts[instruction]
+
+    @torch.inference_mode()
+    def act_batch(self, observations: list[dict | None]) -> list[np.ndarray | None]:
+        """One action per slot (None for a slot whose observation is None: its episode has ended). The slots
+        whose chunk is used up go through the image encoder, trunk and head together, as one batch."""
+        if len(observations) != len(self._episodes):
+            raise RuntimeError(f"{len(observations)} observations for {len(self._episodes)} episodes: "
+                               "call reset_episode(s) first")
+        refill = [i for i, obs in enumerate(observations) if obs is not None and not self._episodes[i]["queue"]]
+        if refill:
+            episodes = [self._episodes[i] for i in refill]
+            f_t = encode_images(np.stack([observations[i]["image"] for i in refill]))
+            state = torch.as_tensor(np.stack([observations[i]["state"] for i in refill]), dtype=torch.float32)
+            f_g = torch.cat([e["f_g"] for e in episodes]) if self.injector is not None else None
+            chunks = self.predict_chunk(f_t, torch.cat([e["text"] for e in episodes]), state, f_g,
+                                        [e["generator"] for e in episodes])
+            for episode, chunk in zip(episodes, chunks[:, :self.config.n_action_steps].numpy()):
+                episode["queue"].extend(chunk)
+        return [None if obs is None else episode["queue"].popleft().astype(np.float32)
+                for obs, episode in zip(observations, self._episodes)]
+
+    def needs_images(self) -> list[bool]:
+        """Per slot: whether its next act_batch reads the observation's image (its chunk is used up)."""
+        return [not episode["queue"] for episode in self._episodes]
 
     # ---- persistence --------------------------------------------------------------------------------
     def save_pretrained(self, directory: str | Path) -> Path:

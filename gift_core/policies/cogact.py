@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from diffusers import DDIMScheduler
 from torch import nn
 
-from gift_core.policies.base import MiniVLA, PolicyConfig, timestep_embedding
+from gift_core.policies.base import MiniVLA, PolicyConfig, initial_noise, timestep_embedding
 
 
 @dataclass
@@ -90,7 +90,7 @@ class MiniCogACT(MiniVLA):
 
     def sample_actions(self, context, generator=None):
         cognition = context[:, -1]
-        x = torch.randn(len(context), self.config.chunk_size, self.config.action_dim, generator=generator)
+        x = initial_noise((len(context), self.config.chunk_size, self.config.action_dim), generator)
         self.scheduler.set_timesteps(self.config.num_inference_steps)
         for t in self.scheduler.timesteps:
             prediction = self.action_head(x, t.expand(len(x)), cognition)

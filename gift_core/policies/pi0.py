@@ -15,7 +15,7 @@ import torch.nn.functional as F
 from diffusers import FlowMatchEulerDiscreteScheduler
 from torch import nn
 
-from gift_core.policies.base import MiniVLA, PolicyConfig, timestep_embedding
+from gift_core.policies.base import MiniVLA, PolicyConfig, initial_noise, timestep_embedding
 
 TIMESCALE = 1000  # the scheduler's timesteps are sigma * 1000
 
@@ -64,7 +64,7 @@ class MiniPi0(MiniVLA):
         return F.mse_loss(self.action_head(noisy, sigma * TIMESCALE, context), noise - actions)
 
     def sample_actions(self, context, generator=None):
-        x = torch.randn(len(context), self.config.chunk_size, self.config.action_dim, generator=generator)
+        x = initial_noise((len(context), self.config.chunk_size, self.config.action_dim), generator)
         self.scheduler.set_timesteps(self.config.num_inference_steps)
         for t in self.scheduler.timesteps:
             velocity = self.action_head(x, t.expand(len(x)), context)

@@ -8,6 +8,8 @@ An environment follows gymnasium's API:
   benchmark to metres / radians per control step) and gripper in [-1, 1] (-1 open, +1 closed).
 - `info` always has "instruction" (str), "task" (str: the task family or task name) and "success" (bool).
 - `terminated` is True on success; `truncated` is True at `max_episode_steps`.
+- Optionally `step(action, render=False)`: the same step with the camera images left out of `obs`
+  (rollouts skip frames the policy will not read; gift_core.evaluate.env_step).
 The same seed gives byte-identical frames and states.
 """
 

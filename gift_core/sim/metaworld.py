@@ -93,11 +93,12 @@ class MetaWorldEnv(gym.Env):
         self._renderer.update_scene(self._env.data, camera=camera)
         return self._renderer.render()
 
-    def _observation(self) -> dict:
-        image = self._render(CAMERA)[::-1, ::-1]
+    def _observation(self, render: bool = True) -> dict:
         state = np.zeros(STATE_DIM, np.float32)
         state[:4] = self.raw_obs[:4]
-        obs = {"image": np.ascontiguousarray(image), "state": state}
+        if not render:
+            return {"state": state}
+        obs = {"image": np.ascontiguousarray(self._render(CAMERA)[::-1, ::-1]), "state": state}
         if self.wrist_camera:
             obs["wrist_image"] = self._render(WRIST_CAMERA)
         return obs
@@ -126,13 +127,14 @@ class MetaWorldEnv(gym.Env):
         self._steps = 0
         return self._observation(), self._info(False)
 
-    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
+    def step(self, action: np.ndarray, render: bool = True) -> tuple[dict, float, bool, bool, dict]:
+        """gymnasium's step; render=False leaves the camera images out of the observation (state only)."""
         mw_action = checked_action(action)[[0, 1, 2, 6]]
         self.raw_obs, reward, _, _, mw_info = self._env.step(mw_action)
         self._steps += 1
         success = bool(mw_info["success"])
         truncated = self._steps >= self.max_episode_steps and not success
-        return self._observation(), float(reward), success, truncated, self._info(success)
+        return self._observation(render), float(reward), success, truncated, self._info(success)
 
     def close(self) -> None:
         self._renderer.close()

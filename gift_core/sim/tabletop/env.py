@@ -199,10 +199,11 @@ class TabletopEnv(gym.Env):
         self.steps = 0
         return self._observation(), self._info(False)
 
-    def step(self, action):
+    def step(self, action, render: bool = True):
+        """gymnasium's step; render=False leaves the camera images out of the observation (state only)."""
         success = self.simulate(action)
         truncated = self.steps >= self.max_episode_steps and not success
-        return self._observation(), float(success), success, truncated, self._info(success)
+        return self._observation(render), float(success), success, truncated, self._info(success)
 
     def simulate(self, action) -> bool:
         """Apply one control step of `action` to the physics (no rendering); return task success."""
@@ -235,8 +236,10 @@ class TabletopEnv(gym.Env):
         self.renderer.update_scene(self.data, camera=camera)
         return self.renderer.render()
 
-    def _observation(self) -> dict:
+    def _observation(self, render: bool = True) -> dict:
         state = np.concatenate([self.grip_pos(), self.hand_rpy(), [self.finger_opening()]]).astype(np.float32)
+        if not render:
+            return {"state": state}
         obs = {"image": self._render("front"), "state": state}
         if self.wrist_camera:
             obs["wrist_image"] = self._render("wrist")
