@@ -23,13 +23,16 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
 from tqdm.auto import tqdm
 
-from gift_core.policies import MiniVLA, load_policy
 from gift_core.sim.base import SETTINGS, EpisodeSpec
 from gift_core.sim.registry import check_tasks, get_benchmark, make_env
+
+if TYPE_CHECKING:   # torch and the policies load in the rollout workers only: the stage process just schedules
+    from gift_core.policies import MiniVLA
 
 
 def eval_specs(benchmark: str, tasks: list[str], settings: list[str], trials_per_task: int,
@@ -195,6 +198,10 @@ _WORKER: dict = {}
 
 def _init_worker(policy_dir: str, image_size: int, max_steps: int | None, envs_per_worker: int,
                  progress: bool) -> None:
+    import torch
+
+    from gift_core.policies import load_policy
+
     torch.set_num_threads(1)   # one core per worker: oversubscribed threads are many times slower
     _WORKER.update(policy=load_policy(policy_dir), image_size=image_size, max_steps=max_steps,
                    envs_per_worker=envs_per_worker, progress=progress)

@@ -51,10 +51,12 @@ def stage_function(name: str):
 
 def _limit_threads() -> None:
     """One torch thread per process by default ($GIFT_TORCH_THREADS): rollouts already run one process per
-    core, and on a shared machine two threads per process ran the editor tens of times slower."""
-    import torch
-
-    torch.set_num_threads(int(os.environ.get("GIFT_TORCH_THREADS", "1")))
+    core, and on a shared machine two threads per process ran the editor tens of times slower. Set through
+    OMP_NUM_THREADS, which torch reads when it loads, so stages that never use torch never import it."""
+    threads = os.environ.get("GIFT_TORCH_THREADS", "1")
+    os.environ["OMP_NUM_THREADS"] = threads
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(int(threads))
 
 
 def _exit_on_sigterm() -> None:

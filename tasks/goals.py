@@ -6,6 +6,7 @@ writes into the same content-addressed cache (entries are written atomically, so
 
 from __future__ import annotations
 
+import functools
 import threading
 import time
 
@@ -25,8 +26,11 @@ from tasks.evaluate import shard
 from tasks.runners import task_runner
 from tasks.tracking import stage_run, write_metrics
 
-# diffusers builds models on accelerate's meta device by patching torch globally: not thread-safe.
-_LOADING = threading.Lock()
+@functools.cache
+def loading_lock() -> threading.Lock:
+    """diffusers builds models on accelerate's meta device by patching torch globally: not thread-safe.
+    (A function, not a module-level lock: a Dask runner pickles the shard task with what it refers to.)"""
+    return threading.Lock()
 
 
 def source_context(params: Params) -> SourceContext:
@@ -48,9 +52,22 @@ def evaluation_specs(params: Params, source: str, seed: int) -> list:
 @task(name="goal-shard", task_run_name="goals {source_name} shard {shard_index}", retries=1, cache_policy=NO_CACHE)
 def goal_shard(params: Params, source_name: str, seed: int, episodes: list, cache_dir: str,
                shard_index: int) -> tuple[dict, dict]:
-    with _LOADING:
+    with loading_lock():
         source = build_source(source_name, source_context(params))
     return generate_goals(episodes, source, seed, cache_dir, progress=True)
+
+
+def run_goal_shards(params: Params, source: str, seed: int, episodes: list, cache_dir: str) -> list[tuple[dict, dict]]:
+    """Fan goal generation out over mapped tasks (one shard per worker) inside a flow run."""
+    shards = shard(episodes, params.evaluate.workers)
+
+    @flow(name="generate-goals", task_runner=task_runner(params.orchestration.task_runner, len(shards)))
+    def generate() -> list:
+        futures = goal_shard.map(unmapped(params), unmapped(source), unmapped(seed), shards, unmapped(cache_dir),
+                                 list(range(len(shards))))
+        return [f.result() for f in futures]
+
+    return generate()
 
 
 @task(name="goals")
@@ -64,21 +81,13 @@ def goals(params: Params, source: str, seed: int) -> dict:
     workers = params.evaluate.workers
     with stage_run(params, "goals", f"goals-{name}", tags={"source": source, "goal_seed": str(seed)}):
         episodes = episode_requests(evaluation_specs(params, source, seed), params.dataset.image_size)
-        shards = shard(episodes, workers)
-
-        @flow(name="generate-goals", task_runner=task_runner(params.orchestration.task_runner, workers))
-        def generate() -> list:
-            futures = goal_shard.map(unmapped(params), unmapped(source), unmapped(seed), shards, unmapped(cache_dir),
-                                     list(range(len(shards))))
-            return [f.result() for f in futures]
-
         started = time.perf_counter()
-        parts = generate()
+        parts = run_goal_shards(params, source, seed, episodes, cache_dir)
         seconds = time.perf_counter() - started
         index = {k: v for part_index, _ in parts for k, v in part_index.items()}
         save_goal_index(index, paths.goal_index_path(source, seed))
         generated = sum(stats["generated"] for _, stats in parts)
-        metrics = {"source": source, "seed": seed, "episodes": len(index), "shards": len(shards),
+        metrics = {"source": source, "seed": seed, "episodes": len(index), "shards": len(parts),
                    "generated": generated,
                    "hits": sum(stats["hits"] for _, stats in parts), "seconds": seconds,
                    "seconds_per_goal": seconds / generated * workers if generated else None}

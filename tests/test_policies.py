@@ -94,3 +94,11 @@ def test_goal_is_encoded_once_per_episode(family):
     finally:
         hook.remove()
     assert len(calls) == 2 * per_episode
+
+
+def test_image_encoder_inference_path_matches_mobilenet_v2():
+    """The eval forward (BatchNorm folded into the convs, channels_last) agrees with MobileNetV2's own layers."""
+    encoder = image_encoder()
+    images = torch.from_numpy(constructed_episodes(n=1, length=3)[0].images)
+    with torch.inference_mode():
+        assert torch.allclose(encoder(images), encoder.features(encoder.preprocess(images)), rtol=0, atol=1e-4)
