@@ -96,9 +96,10 @@ goals:
 evaluate:
   benchmarks: [tabletop, metaworld]
   settings: [visual_matching, variant_aggregation]
-  trials_per_task: 12
+  trials_per_task: 48         # 4x the 12 of f23bc03, affordable with the lockstep rollouts (issue #14)
   seed_offset: 100000
-  workers: 2
+  workers: 2                  # rollout / goal shards: one per core
+  envs_per_worker: 8          # episodes each worker steps in lockstep (speed only, not a DVC param)
   policies: [base, gift, baseline]   # main results per backbone; base = the pretrained policy
   # Goals for the main results (at goals.seed). The embedded editor is a tiny stand-in, so the main table
   # isolates the injector with GT goals; the goal-quality table shows the editor's goals (profiles/paper: ours).

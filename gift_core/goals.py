@@ -25,7 +25,7 @@ from PIL import Image
 from tqdm.auto import tqdm
 
 from gift_core.sim.base import EpisodeSpec
-from gift_core.sim.rollout import first_observation
+from gift_core.sim.rollout import first_observations
 
 if TYPE_CHECKING:
     from gift_core.editor.sources import GoalSource
@@ -128,12 +128,9 @@ class GoalCache:
 
 
 def episode_requests(specs: list[EpisodeSpec], image_size: int, progress: bool = True) -> list[tuple]:
-    """(spec, first observation, instruction) of each evaluation episode (one env reset each)."""
-    rows = []
-    for spec in tqdm(specs, desc="first observations", disable=not progress, leave=False):
-        obs, info = first_observation(spec, image_size)
-        rows.append((spec, obs["image"], info["instruction"]))
-    return rows
+    """(spec, first observation, instruction) of each evaluation episode (one env reset each, envs reused)."""
+    observations = first_observations(specs, image_size, progress)
+    return [(spec, obs["image"], info["instruction"]) for spec, (obs, info) in zip(specs, observations)]
 
 
 def generate_goals(episodes: list[tuple], source: "GoalSource", seed: int, cache_dir: str | Path,

@@ -7,7 +7,7 @@ import torch
 from gift_core.encoders import image_encoder, text_encoder
 from gift_core.evaluate import eval_specs, evaluate, rollout, rollout_episodes
 from gift_core.policies import make_policy
-from gift_core.sim.rollout import first_observation, run_expert
+from gift_core.sim.rollout import first_observation, first_observations, run_expert
 from policy_data import SMALL
 
 FIELDS = {**SMALL, "state_dim": 7}
@@ -159,3 +159,12 @@ def test_encoders_load_before_timing_for_base_and_gift():
         (result,), warmup = rollout_episodes(recorder, [spec], goals, max_steps=8)
         assert recorder.loaded_at_reset == [(0, 0), (1, 1)]   # warm-up found nothing loaded; the timed reset did
         assert warmup > 0 and result.length == 8
+
+
+def test_first_observations_of_reused_envs_equal_fresh_ones():
+    specs = [s for setting in ("visual_matching", "variant_aggregation")
+             for s in eval_specs("tabletop", ["pick", "stack"], [setting], 2, 100_000)]
+    for spec, (obs, info) in zip(specs, first_observations(specs)):
+        fresh_obs, fresh_info = first_observation(spec)
+        assert np.array_equal(obs["image"], fresh_obs["image"]) and np.array_equal(obs["state"], fresh_obs["state"])
+        assert info["instruction"] == fresh_info["instruction"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from gift_core.data.episodes import Episode
 from gift_core.sim.base import EpisodeSpec
@@ -16,6 +17,22 @@ def first_observation(spec: EpisodeSpec, image_size: int = 128, wrist_camera: bo
         return env.reset(seed=spec.seed)
     finally:
         env.close()
+
+
+def first_observations(specs: list[EpisodeSpec], image_size: int = 128, progress: bool = False) -> list[tuple[dict, dict]]:
+    """`first_observation` of every spec, one env per (benchmark, task, setting) reset with each seed."""
+    envs: dict[tuple, object] = {}
+    try:
+        out = []
+        for spec in tqdm(specs, desc="first observations", disable=not progress, leave=False):
+            key = (spec.benchmark, spec.task, spec.setting)
+            if key not in envs:
+                envs[key] = make_env(spec.benchmark, spec.task, spec.setting, image_size)
+            out.append(envs[key].reset(seed=spec.seed))
+        return out
+    finally:
+        for env in envs.values():
+            env.close()
 
 
 def run_expert(spec: EpisodeSpec, image_size: int = 128, wrist_camera: bool = False) -> Episode:
