@@ -244,10 +244,11 @@ def evaluate(policy_dir: str | Path, specs: list[EpisodeSpec], goals: Mapping[st
         missing = [s.key for s in specs if s.key not in goals]
         if missing:
             raise KeyError(f"no goal image for {len(missing)} episode(s), e.g. {missing[:3]}")
-    ordered = sorted(specs, key=lambda s: (s.setting, s.task, s.seed))   # a wave's envs mostly share a task
-    waves = [ordered[i:i + envs_per_worker] for i in range(0, len(ordered), envs_per_worker)]
+    ordered = sorted(specs, key=lambda s: (s.setting, s.task, s.seed))   # a worker's envs mostly share a task
+    count = min(workers, len(ordered))
+    parts = [ordered[w * len(ordered) // count:(w + 1) * len(ordered) // count] for w in range(count)]
     jobs = [(part, None if goals is None else {s.key: np.asarray(goals[s.key], dtype=np.uint8) for s in part})
-            for part in (sum(waves[w::workers], []) for w in range(min(workers, len(waves))))]
+            for part in parts]
     context = multiprocessing.get_context("spawn")
     os.environ.setdefault("MUJOCO_GL", "egl")
     results, warmups = [], []
