@@ -96,7 +96,7 @@ goals:
 evaluate:
   benchmarks: [tabletop, metaworld]
   settings: [visual_matching, variant_aggregation]
-  trials_per_task: 12
+  trials_per_task: 48         # 4x the 12 of f23bc03 (issue #14); see the README on what it costs
   seed_offset: 100000
   workers: 2                  # rollout / goal shards: one per core
   envs_per_worker: 8          # episodes each worker steps in lockstep (speed only, not a DVC param)
