@@ -19,7 +19,7 @@ from tqdm.auto import tqdm
 
 from gift_core.data.episodes import Episode
 from gift_core.encoders import encode_images, encode_texts
-from gift_core.policies.base import atomic_write
+from gift_core.atomic import write_file
 
 FEATURES_FILE = "features.safetensors"
 
@@ -74,7 +74,7 @@ def save_features(cache: FeatureCache, directory: str | Path) -> Path:
                "instruction_ids": cache.instruction_ids}
     metadata = {"instructions": json.dumps(cache.instructions)}
     path = directory / FEATURES_FILE
-    atomic_write(path, lambda tmp: save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp), metadata))
+    write_file(path, lambda tmp: save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp), metadata))
     return path
 
 

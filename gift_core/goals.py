@@ -13,8 +13,6 @@ import fcntl
 import hashlib
 import io
 import json
-import os
-import tempfile
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +22,7 @@ import numpy as np
 from PIL import Image
 from tqdm.auto import tqdm
 
+from gift_core.atomic import write_file
 from gift_core.sim.base import EpisodeSpec
 from gift_core.sim.rollout import first_observation
 
@@ -57,19 +56,6 @@ def cache_key(observation: np.ndarray, instruction: str, source: str, seed: int,
 def item_seed(key: str) -> int:
     """Per-goal noise seed, a function of the key (which already hashes the run seed)."""
     return int(key[:8], 16)
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    handle, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as out:
-            out.write(data)
-            out.flush()
-            os.fsync(out.fileno())
-        os.replace(temp, path)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise
 
 
 class GoalCache:
@@ -107,9 +93,9 @@ class GoalCache:
             buffer = io.BytesIO()
             Image.fromarray(image).save(buffer, format="PNG")
             data = buffer.getvalue()
-            _write_atomic(png, data)
+            write_file(png, data)
             meta = {**meta, "key": key, "png_sha256": hashlib.sha256(data).hexdigest(), "shape": list(image.shape)}
-            _write_atomic(sidecar, json.dumps(meta, indent=1, sort_keys=True).encode())
+            write_file(sidecar, json.dumps(meta, indent=1, sort_keys=True).encode())
         return True
 
     def meta(self, key: str) -> dict:
@@ -169,7 +155,7 @@ def generate_goals(episodes: list[tuple], source: "GoalSource", seed: int, cache
 def save_goal_index(index: dict[str, str], path: str | Path) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    _write_atomic(path, json.dumps(index, indent=1, sort_keys=True).encode())
+    write_file(path, json.dumps(index, indent=1, sort_keys=True).encode())
 
 
 def load_goals(index_path: str | Path, cache_dir: str | Path) -> dict[str, np.ndarray]:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -21,11 +20,12 @@ import torch
 from safetensors.torch import load_model
 from tqdm.auto import tqdm
 
+from gift_core.atomic import replace_dir, write_file
 from gift_core.config import TrainParams, VariantParams
 from gift_core.data.episodes import Episode
 from gift_core.features import FeatureCache, episode_arrays
 from gift_core.policies import MiniVLA, load_policy, make_policy
-from gift_core.policies.base import WEIGHTS_NAME, atomic_write
+from gift_core.policies.base import WEIGHTS_NAME
 
 CHECKPOINT_PREFIX = "checkpoint-"
 TRAINER_STATE = "trainer_state.pt"
@@ -85,14 +85,12 @@ def checkpoints(out_dir: Path) -> list[Path]:
 
 def save_checkpoint(out_dir: Path, policy: MiniVLA, optimizer: torch.optim.Optimizer,
                     noise: torch.Generator, step: int, losses: list[float]) -> Path:
-    """Write checkpoint-<step>/ atomically (temp folder + rename) and drop the older ones."""
+    """Write checkpoint-<step>/ atomically (gift_core.atomic.replace_dir) and drop the older ones."""
     final = out_dir / f"{CHECKPOINT_PREFIX}{step}"
-    tmp = out_dir / f".tmp-{CHECKPOINT_PREFIX}{step}-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    policy.save_pretrained(tmp)
-    torch.save({"optimizer": optimizer.state_dict(), "noise": noise.get_state(), "step": step, "losses": losses},
-               tmp / TRAINER_STATE)
-    os.replace(tmp, final)
+    with replace_dir(final) as tmp:
+        policy.save_pretrained(tmp)
+        torch.save({"optimizer": optimizer.state_dict(), "noise": noise.get_state(), "step": step, "losses": losses},
+                   tmp / TRAINER_STATE)
     for old in checkpoints(out_dir)[:-1]:
         shutil.rmtree(old)
     return final
@@ -153,9 +151,9 @@ def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset
         policy.eval().save_pretrained(out_dir)
         log = {"steps": step, "epochs": epochs, "steps_per_epoch": steps_per_epoch, "samples": len(data),
                "losses": losses, "final_loss": float(np.mean(losses[-steps_per_epoch:]))}
-        atomic_write(out_dir / TRAIN_LOG, lambda tmp: tmp.write_text(json.dumps(log)))
-        for checkpoint in checkpoints(out_dir):
-            shutil.rmtree(checkpoint)
+        write_file(out_dir / TRAIN_LOG, json.dumps(log))
+        for leftover in out_dir.glob(f"{CHECKPOINT_PREFIX}*"):  # checkpoints and any a crash left half-written
+            shutil.rmtree(leftover)
         result.finished = True
     return result
 

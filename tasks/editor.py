@@ -9,6 +9,7 @@ import numpy as np
 from prefect import task
 
 from gift_core import paths
+from gift_core.atomic import write_file
 from gift_core.config import Params
 from gift_core.editor.data import Triples, load_triples
 from gift_core.editor.lora import train_editor_lora
@@ -38,8 +39,7 @@ def editor_pretrain(params: Params) -> dict:
                                                                               "resolution": params.editor.resolution}):
         if params.editor.base != "embedded":
             # Paper scale: the public checkpoint is the base; record which one instead of pretraining.
-            out.mkdir(parents=True, exist_ok=True)
-            (out / "BASE.json").write_text(json.dumps({"base": params.editor.base}))
+            write_file(out / "BASE.json", json.dumps({"base": params.editor.base}))
             metrics = {"pretrained_here": False, "base": params.editor.base}
         else:
             metrics = {"pretrained_here": True, **train_editor_base(_train_triples(params), out, params.editor,

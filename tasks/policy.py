@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import csv
-
 import mlflow
 from prefect import task
 
 from gift_core import paths, train
+from gift_core.atomic import write_file
 from gift_core.config import Params, benchmark_spec
 from gift_core.features import load_features
 from gift_core.policies import load_policy
@@ -16,11 +15,8 @@ from tasks.tracking import stage_run, write_metrics
 
 
 def _write_loss_curve(path, losses: list[float], every: int = 1) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(["step", "loss"])
-        writer.writerows((step, f"{loss:.6f}") for step, loss in enumerate(losses) if step % every == 0)
+    rows = "".join(f"{step},{loss:.6f}\n" for step, loss in enumerate(losses) if step % every == 0)
+    write_file(path, "step,loss\n" + rows)
 
 
 def _log_losses(losses: list[float]) -> None:

@@ -9,6 +9,7 @@ import mlflow
 from prefect import task
 
 from gift_core import paths, report
+from gift_core.atomic import write_file
 from gift_core.config import Params
 from tasks.tracking import stage_run
 
@@ -52,13 +53,13 @@ def report_stage(params: Params) -> dict:
         intro = (f"# gift results ({params.profile} profile)\n\nEvery number comes from a metrics file written by "
                  f"a pipeline stage. Success rates use {trials} trials per task and setting.\n\n")
         for table in tables:
-            (TABLES / f"{table.name}.md").write_text(table.markdown())
+            write_file(TABLES / f"{table.name}.md", table.markdown())
             figure = report.bar_chart(table, FIGURES / f"{table.name}.png",
                                       "seconds" if table.name == "overhead" else "score" if table.name == "edit_quality"
                                       else "success rate")
             if figure:
                 mlflow.log_artifact(str(figure), "figures")
         summary = TABLES / "README.md"
-        summary.write_text(intro + "\n".join(t.markdown() for t in tables))
+        write_file(summary, intro + "\n".join(t.markdown() for t in tables))
         mlflow.log_artifacts(str(TABLES), "tables")
         return {"tables": [t.name for t in tables]}

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import mlflow
 
+from gift_core.atomic import write_file
 from gift_core.config import Params
 
 PARENT_ENV = "GIFT_MLFLOW_PARENT_RUN"
@@ -85,11 +86,7 @@ def pipeline_run(params: Params, name: str):
 
 def write_metrics(path: Path, metrics: dict, log: bool = True) -> None:
     """Write a DVC metrics file atomically and log its numeric leaves to the active MLflow run."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(metrics, indent=1, sort_keys=True))
-    tmp.replace(path)
+    write_file(path, json.dumps(metrics, indent=1, sort_keys=True))
     if log and mlflow.active_run():
         flat = _flatten("", metrics, {})
         mlflow.log_metrics({k.replace("/", "_"): float(v) for k, v in flat.items()

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 from typing import Iterable
 
 import numpy as np
 
+from gift_core.atomic import replace_dir
 from gift_core.data.episodes import Episode
 from gift_core.data.format import ACTION_KEY, FPS, IMAGE_KEY, STATE_KEY, WRIST_KEY
 
@@ -34,37 +34,34 @@ def write_dataset(episodes: Iterable[Episode], root: Path, *, repo_id: str, imag
                   wrist_camera: bool = False, robot_type: str = "gift-mocap-gripper") -> int:
     """Write episodes with LeRobotDataset.create/add_frame/save_episode/finalize; returns the count.
 
-    Writes into `<root>.partial` and renames at the end, so an interrupted run leaves no half dataset.
+    Writes into a temp folder swapped in at the end (gift_core.atomic.replace_dir), so an interrupted run
+    leaves no half dataset.
     """
     import datasets
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     datasets.disable_progress_bars()  # one bar per episode otherwise; the stage shows its own
     root = Path(root)
-    partial = root.with_name(root.name + ".partial")
-    shutil.rmtree(partial, ignore_errors=True)
-    dataset = LeRobotDataset.create(
-        repo_id=repo_id, fps=FPS, features=dataset_features(image_size, state_dim, wrist_camera),
-        root=partial, robot_type=robot_type, use_videos=False,
-    )
-    written = []  # (task family, seed) per episode: what LeRobot's metadata does not hold
-    for episode in episodes:
-        for t in range(len(episode)):
-            frame = {IMAGE_KEY: episode.images[t], STATE_KEY: episode.states[t],
-                     ACTION_KEY: episode.actions[t], "task": episode.instruction}
-            if wrist_camera:
-                frame[WRIST_KEY] = episode.wrist_images[t]
-            dataset.add_frame(frame)
-        dataset.save_episode()
-        written.append({"task": episode.task, "seed": episode.seed})
-    dataset.finalize()
-    if not written:
-        shutil.rmtree(partial, ignore_errors=True)
-        raise DatasetError(f"no episodes to write to {root}")
-    (partial / "meta" / "gift_episodes.json").write_text(json.dumps(written, indent=1))
-    if root.exists():
-        shutil.rmtree(root)
-    partial.rename(root)
+    with replace_dir(root) as partial:
+        partial.rmdir()  # LeRobotDataset.create makes the folder itself
+        dataset = LeRobotDataset.create(
+            repo_id=repo_id, fps=FPS, features=dataset_features(image_size, state_dim, wrist_camera),
+            root=partial, robot_type=robot_type, use_videos=False,
+        )
+        written = []  # (task family, seed) per episode: what LeRobot's metadata does not hold
+        for episode in episodes:
+            for t in range(len(episode)):
+                frame = {IMAGE_KEY: episode.images[t], STATE_KEY: episode.states[t],
+                         ACTION_KEY: episode.actions[t], "task": episode.instruction}
+                if wrist_camera:
+                    frame[WRIST_KEY] = episode.wrist_images[t]
+                dataset.add_frame(frame)
+            dataset.save_episode()
+            written.append({"task": episode.task, "seed": episode.seed})
+        dataset.finalize()
+        if not written:
+            raise DatasetError(f"no episodes to write to {root}")
+        (partial / "meta" / "gift_episodes.json").write_text(json.dumps(written, indent=1))
     return len(written)
 
 

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
+from gift_core.atomic import replace_dir
 from gift_core.data.episodes import Episode
 from gift_core.data.format import FRAMES_DIR, MANIFEST, TRIPLES
 
@@ -31,29 +31,24 @@ def split_episodes(tasks: list[str], train_fraction: float, seed: int) -> dict[s
 def write_split(episodes: list[Episode], indices: list[int], out_dir: Path, *, dataset: str,
                 train_fraction: float, seed: int) -> dict:
     """Write manifest.json, triples_{train,eval}.jsonl and the first/last frames, atomically as a folder."""
-    out_dir = Path(out_dir)
-    partial = out_dir.with_name(out_dir.name + ".partial")
-    shutil.rmtree(partial, ignore_errors=True)
-    (partial / FRAMES_DIR).mkdir(parents=True)
     parts = split_episodes([e.task for e in episodes], train_fraction, seed)
     by_position = {"train": set(parts["train"]), "eval": set(parts["eval"])}
     manifest = {"dataset": dataset, "seed": seed, "train_fraction": train_fraction}
-    for part, positions in by_position.items():
-        rows = []
-        for position in sorted(positions):
-            episode, index = episodes[position], indices[position]
-            names = {}
-            for which, image in (("first", episode.first_image), ("last", episode.goal_image)):
-                names[which] = f"{FRAMES_DIR}/{index:06d}_{which}.png"
-                Image.fromarray(image).save(partial / names[which])
-            rows.append({"episode_index": index, "task": episode.task, "instruction": episode.instruction,
-                         "seed": episode.seed, **names})
-        (partial / TRIPLES.format(part=part)).write_text("".join(json.dumps(r) + "\n" for r in rows))
-        manifest[part] = [r["episode_index"] for r in rows]
-    (partial / MANIFEST).write_text(json.dumps(manifest, indent=1))
-    if out_dir.exists():
-        shutil.rmtree(out_dir)
-    partial.rename(out_dir)
+    with replace_dir(Path(out_dir)) as partial:
+        (partial / FRAMES_DIR).mkdir()
+        for part, positions in by_position.items():
+            rows = []
+            for position in sorted(positions):
+                episode, index = episodes[position], indices[position]
+                names = {}
+                for which, image in (("first", episode.first_image), ("last", episode.goal_image)):
+                    names[which] = f"{FRAMES_DIR}/{index:06d}_{which}.png"
+                    Image.fromarray(image).save(partial / names[which])
+                rows.append({"episode_index": index, "task": episode.task, "instruction": episode.instruction,
+                             "seed": episode.seed, **names})
+            (partial / TRIPLES.format(part=part)).write_text("".join(json.dumps(r) + "\n" for r in rows))
+            manifest[part] = [r["episode_index"] for r in rows]
+        (partial / MANIFEST).write_text(json.dumps(manifest, indent=1))
     return manifest
 
 

@@ -19,9 +19,9 @@ from peft import LoraConfig
 from peft.utils import get_peft_model_state_dict
 from tqdm.auto import tqdm
 
+from gift_core.atomic import replace_dir
 from gift_core.config import EditorParams
 from gift_core.editor.data import Triples
-from gift_core.editor.io import atomic_dir
 from gift_core.editor.pipeline import LORA_WEIGHT_NAME, load_pipeline
 from gift_core.editor.training import batches, encode_fill_examples, flow_matching_loss
 
@@ -78,7 +78,7 @@ def train_editor_lora(triples: Triples, base: str | Path, out_dir: str | Path, p
                 updates += 1
         epoch_losses.append(float(np.mean(losses)))
     transformer.eval()
-    with atomic_dir(Path(out_dir)) as partial:
+    with replace_dir(Path(out_dir)) as partial:
         save_lora(transformer, partial)
     return {"lora_loss_first_epoch": epoch_losses[0], "lora_loss": epoch_losses[-1], "optimizer_steps": updates,
             "trainable_params": sum(q.numel() for q in trainable), "n_triples": len(triples),

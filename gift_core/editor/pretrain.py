@@ -14,11 +14,11 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from gift_core.atomic import replace_dir
 from gift_core.config import EditorParams
 from gift_core.editor.data import Triples
 from gift_core.editor.diptych import resize, to_tensor
 from gift_core.editor.embedded import build_embedded_pipeline
-from gift_core.editor.io import atomic_dir
 from gift_core.editor.training import encode_fill_examples, flow_matching_loss, sample_batch
 
 KL_WEIGHT = 1e-6
@@ -81,6 +81,6 @@ def train_editor_base(triples: Triples, out_dir: str | Path, params: EditorParam
     metrics = train_vae(pipe.vae, frames, p.vae_steps, p.batch_size, p.lr, generator)
     metrics.update(train_transformer(pipe, triples, r, p.transformer_steps, p.batch_size, p.lr,
                                      params.guidance_scale, generator))
-    with atomic_dir(Path(out_dir)) as partial:
+    with replace_dir(Path(out_dir)) as partial:
         pipe.save_pretrained(partial)
     return {**metrics, "n_triples": len(triples), "seconds": time.perf_counter() - start}

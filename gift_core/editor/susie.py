@@ -18,10 +18,10 @@ from diffusers import (DDPMScheduler, EulerAncestralDiscreteScheduler, FluxFillP
                        StableDiffusionInstructPix2PixPipeline, UNet2DConditionModel)
 from tqdm.auto import tqdm
 
+from gift_core.atomic import replace_dir
 from gift_core.config import EditorParams
 from gift_core.editor.data import Triples
 from gift_core.editor.diptych import resize, to_tensor
-from gift_core.editor.io import atomic_dir
 from gift_core.editor.training import sample_batch
 
 SCHEDULE = dict(num_train_timesteps=1000, beta_start=0.00085, beta_end=0.012, beta_schedule="scaled_linear")
@@ -79,7 +79,7 @@ def train_susie(triples: Triples, base: str | Path, out_dir: str | Path, params:
         vae=vae, text_encoder=text_encoder, tokenizer=tokenizer, unet=unet.eval(),
         scheduler=EulerAncestralDiscreteScheduler(**SCHEDULE), safety_checker=None, feature_extractor=None,
         requires_safety_checker=False)
-    with atomic_dir(Path(out_dir)) as partial:
+    with replace_dir(Path(out_dir)) as partial:
         pipe.save_pretrained(partial)
     return {"susie_loss_first": float(np.mean(losses[:50])), "susie_loss": float(np.mean(losses[-50:])),
             "n_triples": len(triples), "seconds": time.perf_counter() - start}

@@ -17,7 +17,6 @@ import copy
 import dataclasses
 import json
 import math
-import os
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +27,7 @@ import torch
 from safetensors.torch import load_model, save_model
 from torch import nn
 
+from gift_core.atomic import write_file
 from gift_core.encoders import FEATURE_SHAPE, TEXT_DIM, encode_images, encode_texts, image_encoder, text_encoder
 from gift_core.injection import GoalInjector
 
@@ -68,13 +68,6 @@ def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
     freqs = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32) / half)
     angles = t.float()[:, None] * freqs[None]
     return torch.cat([angles.sin(), angles.cos()], dim=-1)
-
-
-def atomic_write(path: Path, write) -> None:
-    """Write a file through `write(tmp_path)` then rename it into place."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    write(tmp)
-    os.replace(tmp, path)
 
 
 class MiniVLA(nn.Module):
@@ -234,8 +227,8 @@ class MiniVLA(nn.Module):
         """model.safetensors and config.json (with the registered `type`), each written atomically."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
-        atomic_write(directory / WEIGHTS_NAME, lambda tmp: save_model(self, str(tmp)))
-        atomic_write(directory / CONFIG_NAME, lambda tmp: tmp.write_text(json.dumps(self.config.to_dict(), indent=2)))
+        write_file(directory / WEIGHTS_NAME, lambda tmp: save_model(self, str(tmp)))
+        write_file(directory / CONFIG_NAME, json.dumps(self.config.to_dict(), indent=2))
         return directory
 
     @classmethod

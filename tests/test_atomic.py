@@ -1,0 +1,87 @@
+"""gift_core.atomic: a write killed at any point leaves the old content or the new one, never neither."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from gift_core.atomic import recover_dir, replace_dir, write_file
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# Runs replace_dir in a child that dies (os._exit, no cleanup runs) at the n-th os.rename / rmtree call.
+CRASHING_CHILD = textwrap.dedent("""
+    import os, shutil, sys
+    from pathlib import Path
+    import gift_core.atomic as atomic
+    out, die_at = Path(sys.argv[1]), int(sys.argv[2])
+    calls = [0]
+    def crash_at(real):
+        def wrapped(*args, **kwargs):
+            calls[0] += 1
+            if calls[0] == die_at:
+                os._exit(9)
+            return real(*args, **kwargs)
+        return wrapped
+    atomic.os.rename = crash_at(os.rename)
+    atomic.shutil.rmtree = crash_at(shutil.rmtree)
+    with atomic.replace_dir(out) as tmp:
+        (tmp / "value.txt").write_text("new")
+        if die_at == 0:
+            os._exit(9)
+""")
+
+
+def _folder_value(out: Path) -> str | None:
+    return (out / "value.txt").read_text() if (out / "value.txt").exists() else None
+
+
+# dies while building, before moving the old folder aside, before moving the new one in, before deleting the old
+@pytest.mark.parametrize("die_at", [0, 1, 2, 3])
+def test_folder_replace_killed_at_each_step_never_leaves_neither(tmp_path, die_at):
+    out = tmp_path / "dataset"
+    with replace_dir(out) as tmp:
+        (tmp / "value.txt").write_text("old")
+    child = subprocess.run([sys.executable, "-c", CRASHING_CHILD, str(out), str(die_at)], cwd=ROOT,
+                           env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True)
+    assert child.returncode == 9, child.stderr
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert out.exists() or (tmp_path / "dataset.old").exists(), left
+    recover_dir(out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dataset"], left
+    assert _folder_value(out) == ("old" if die_at < 3 else "new")
+    with replace_dir(out) as tmp:   # the next write works as usual
+        (tmp / "value.txt").write_text("next")
+    assert _folder_value(out) == "next" and sorted(p.name for p in tmp_path.iterdir()) == ["dataset"]
+
+
+def test_folder_replace_failure_keeps_old(tmp_path):
+    out = tmp_path / "split"
+    with replace_dir(out) as tmp:
+        (tmp / "value.txt").write_text("old")
+    with pytest.raises(RuntimeError):
+        with replace_dir(out) as tmp:
+            (tmp / "value.txt").write_text("half")
+            raise RuntimeError("crash")
+    assert _folder_value(out) == "old" and [p.name for p in tmp_path.iterdir()] == ["split"]
+
+
+def test_file_write_failure_leaves_old_content(tmp_path):
+    path = tmp_path / "metrics.json"
+    write_file(path, '{"a": 1}')
+
+    def half_then_fail(tmp: Path):
+        tmp.write_text('{"a": ')
+        raise OSError("disk full")
+
+    with pytest.raises(OSError):
+        write_file(path, half_then_fail)
+    assert path.read_text() == '{"a": 1}'
+    assert [p.name for p in tmp_path.iterdir()] == ["metrics.json"]
+    write_file(path, b"raw")
+    assert path.read_bytes() == b"raw"
