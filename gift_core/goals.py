@@ -1,8 +1,8 @@
 """Content-addressed goal cache and the goal stage's body.
 
 An entry is `<cache>/<key[:2]>/<key>.png` plus a JSON sidecar `<key>.json`. The key hashes the observation
-bytes, the instruction, the source name, the seed and the source's identity (editor base id, LoRA file hash,
-steps, alpha, inject_frac, ...). Writes go to a temp file renamed into place, PNG first and sidecar last,
+bytes, the instruction, the source name, the seed and the source's identity (editor base id and revision,
+LoRA file hash, steps, alpha, inject_frac, ..., and a digest of the code and library versions that make the goal). Writes go to a temp file renamed into place, PNG first and sidecar last,
 under an exclusive lock per key, so a present sidecar means a complete entry and two concurrent generators
 never interleave one entry's files.
 """
@@ -29,7 +29,7 @@ from gift_core.sim.rollout import first_observation
 if TYPE_CHECKING:
     from gift_core.editor.sources import GoalSource
 
-KEY_VERSION = 1
+KEY_VERSION = 2
 
 
 @dataclass(frozen=True)

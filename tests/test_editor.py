@@ -8,7 +8,7 @@ from gift_core.editor.diptych import crop_goal, diptych_mask, goal_token_mask, m
 from gift_core.editor.embedded import build_embedded_pipeline
 from gift_core.editor.pipeline import GoalEditor, InjectionSchedule, StructureInjection, sigma_schedule
 from gift_core.editor.prompt import format_prompt
-from gift_core.editor.tokenizers import VOCAB_SIZE
+from gift_core.editor.tokenizers import VOCAB_SIZE, build_clip_tokenizer
 from editor_helpers import scene
 
 torch.set_num_threads(1)  # on a shared 2-core machine, 2 torch threads ran this file ~40x slower
@@ -36,6 +36,20 @@ def test_clip_tokenizer_is_the_real_vocabulary(pipe):
     # the T5 slot shares the vocabulary and holds the whole prompt without truncation
     ids = pipe.tokenizer_2(format_prompt("put the red cube into the basket")).input_ids
     assert len(ids) < pipe.tokenizer_2.model_max_length
+
+
+def test_each_text_encoder_gets_its_own_token_budget(pipe, tmp_path):
+    """T5 is cut at its tokenizer's own budget (FLUX.1-Fill-dev's 512), not CLIP's 77; CLIP keeps 77."""
+    from diffusers import FluxFillPipeline
+
+    paper_like = FluxFillPipeline(**{**pipe.components,
+                                     "tokenizer_2": build_clip_tokenizer(tmp_path, model_max_length=512)})
+    long_instruction = " and then ".join(["put the red cube into the basket"] * 8)
+    assert len(paper_like.tokenizer_2(format_prompt(long_instruction)).input_ids) > 77
+    embeds, pooled, _ = GoalEditor(paper_like, 32, 2, 0.5, 0.25, 30.0).encode_prompts([long_instruction])
+    assert embeds.shape[1] == 512 and paper_like.tokenizer.model_max_length == 77
+    # the embedded editor keeps the small budget its own tokenizer_2 config states
+    assert GoalEditor(pipe, 32, 2, 0.5, 0.25, 30.0).encode_prompts(["pick"])[0].shape[1] == 77
 
 
 def test_diptych_geometry():

@@ -16,7 +16,6 @@ import torch
 from diffusers import AutoencoderKL, FlowMatchEulerDiscreteScheduler, FluxFillPipeline, FluxTransformer2DModel
 from transformers import CLIPTextConfig, CLIPTextModel, T5Config, T5EncoderModel
 
-from gift_core.editor.prompt import MAX_SEQUENCE_LENGTH
 from gift_core.editor.tokenizers import VOCAB_SIZE, build_clip_tokenizer
 
 LATENT_CHANNELS = 8
@@ -24,6 +23,8 @@ VAE_BLOCKS = (8, 16, 32)  # three blocks, two downsamplings: vae_scale_factor 4
 TEXT_DIM = 64
 BOS_ID, EOS_ID = VOCAB_SIZE - 2, VOCAB_SIZE - 1
 
+# The tiny editor's T5-slot budget, saved in its tokenizer_2 config (FLUX.1-Fill-dev's says 512).
+EMBEDDED_T5_LENGTH = 77
 # FLUX.1's scheduler config (dynamic shifting by image sequence length).
 SCHEDULER_CONFIG = dict(shift=3.0, use_dynamic_shifting=True, base_shift=0.5, max_shift=1.15,
                         base_image_seq_len=256, max_image_seq_len=4096)
@@ -67,7 +68,7 @@ def build_embedded_pipeline(seed: int = 0) -> FluxFillPipeline:
     torch.manual_seed(seed)
     with tempfile.TemporaryDirectory() as work:
         tokenizer = build_clip_tokenizer(Path(work) / "clip")
-        tokenizer_2 = build_clip_tokenizer(Path(work) / "t5", model_max_length=MAX_SEQUENCE_LENGTH)
+        tokenizer_2 = build_clip_tokenizer(Path(work) / "t5", model_max_length=EMBEDDED_T5_LENGTH)
     text_encoder, text_encoder_2 = tiny_text_encoders()
     return FluxFillPipeline(
         scheduler=FlowMatchEulerDiscreteScheduler(**SCHEDULER_CONFIG), vae=tiny_vae().eval(),

@@ -2,8 +2,38 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
+from importlib import metadata
 from pathlib import Path
+
+PACKAGE_ROOT = Path(__file__).resolve().parent.parent   # gift_core/
+
+
+@functools.cache
+def code_digest(*parts: str, root: Path = PACKAGE_ROOT) -> str:
+    """sha256 of the .py files under root/<part> (a file or a folder) by relative path; read once per process."""
+    digest = hashlib.sha256()
+    for part in parts:
+        target = Path(root) / part
+        files = sorted(target.rglob("*.py")) if target.is_dir() else [target]
+        if not files or not all(f.is_file() for f in files):
+            raise FileNotFoundError(f"no source files at {target}")
+        for path in files:
+            digest.update(str(path.relative_to(root)).encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def versions(*distributions: str) -> dict[str, str | None]:
+    """Installed version of each distribution (None where it is not installed)."""
+    found = {}
+    for name in distributions:
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            found[name] = None
+    return found
 
 
 def file_sha256(path: Path) -> str:

@@ -22,7 +22,7 @@ from diffusers import FluxFillPipeline
 from diffusers.pipelines.flux.pipeline_flux_fill import calculate_shift, retrieve_timesteps
 
 from gift_core.editor.diptych import crop_goal, diptych_mask, goal_token_mask, make_diptych
-from gift_core.editor.prompt import MAX_SEQUENCE_LENGTH, format_prompt
+from gift_core.editor.prompt import format_prompt, t5_budget
 
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 LORA_WEIGHT_NAME = "pytorch_lora_weights.safetensors"
@@ -126,13 +126,14 @@ class GoalEditor:
     """Observation + instruction -> goal image, with inversion and observation-structure injection."""
 
     def __init__(self, pipe: FluxFillPipeline, resolution: int, steps: int, alpha: float, inject_frac: float,
-                 guidance_scale: float, max_sequence_length: int = MAX_SEQUENCE_LENGTH):
+                 guidance_scale: float, max_sequence_length: int | None = None):
         factor = pipe.vae_scale_factor * 2
         if resolution % factor:
             raise ValueError(f"resolution {resolution} must be a multiple of {factor} for this VAE")
         self.pipe, self.resolution = pipe, resolution
         self.schedule = InjectionSchedule(steps, alpha, inject_frac)
-        self.guidance_scale, self.max_sequence_length = guidance_scale, max_sequence_length
+        self.guidance_scale = guidance_scale
+        self.max_sequence_length = max_sequence_length or t5_budget(pipe)   # default: the T5 tokenizer's own
         self.last_injection: StructureInjection | None = None
 
     @property

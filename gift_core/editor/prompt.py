@@ -7,8 +7,14 @@ PROMPT_TEMPLATE = (
     "mirrors the left but the observation is obtained after completing the task specified by {instruction}."
 )
 
-# Token budget of the T5 slot. The template is about 45 CLIP-BPE tokens, so 77 leaves room for the instruction.
-MAX_SEQUENCE_LENGTH = 77
+# FluxFillPipeline's default T5 budget (FLUX.1's). The CLIP slot is always cut at CLIP's own 77 by the pipeline.
+FLUX_T5_MAX_LENGTH = 512
+
+
+def t5_budget(pipe) -> int:
+    """Token budget of the pipeline's T5 slot: its tokenizer's own model_max_length, at most FLUX's 512.
+    The template alone is about 45 tokens and the instruction comes last, so a short budget cuts it first."""
+    return min(pipe.tokenizer_2.model_max_length, FLUX_T5_MAX_LENGTH)
 
 
 def format_prompt(instruction: str) -> str:

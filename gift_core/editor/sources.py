@@ -20,7 +20,7 @@ import numpy as np
 from PIL import Image, ImageFilter
 
 from gift_core.config import EditorParams
-from gift_core.editor.io import file_sha256, folder_sha256
+from gift_core.editor.io import code_digest, file_sha256, folder_sha256, versions
 from gift_core.editor.pipeline import LORA_WEIGHT_NAME, GoalEditor, load_pipeline
 from gift_core.editor.susie import SusieEditor
 from gift_core.goals import GoalRequest
@@ -29,6 +29,11 @@ from gift_core.sim.rollout import run_expert
 
 BLUR_RADIUS_FRACTION = 1 / 32   # Gaussian blur radius, as a fraction of the image side
 NOISE_STD = 40.0                # additive Gaussian noise on uint8 values
+
+# What code (gift_core/<part>) and which libraries produce each kind of goal: part of every cache key.
+EDITOR_CODE = (("editor",), ("diffusers", "peft", "torch", "transformers"))
+SIM_CODE = (("sim",), ("mujoco", "metaworld"))
+DEGRADED_CODE = (("sim", "editor/sources.py"), ("mujoco", "metaworld", "numpy", "pillow"))
 
 
 @dataclass(frozen=True)
@@ -74,13 +79,28 @@ def build_source(name: str, context: SourceContext) -> GoalSource:
     return source
 
 
-def model_id(base: str | Path) -> str:
-    """A hub id as is; a local folder by its content hash."""
-    return f"sha256:{folder_sha256(Path(base))}" if Path(base).is_dir() else str(base)
+def hub_revision(repo_id: str, cache_dir: str | Path | None = None) -> str | None:
+    """The commit of repo_id's snapshot in the local Hugging Face cache (what from_pretrained loads), if any."""
+    from huggingface_hub import snapshot_download
+    from huggingface_hub.errors import LocalEntryNotFoundError
+
+    try:
+        return Path(snapshot_download(repo_id, local_files_only=True, cache_dir=cache_dir)).name
+    except LocalEntryNotFoundError:
+        return None
 
 
-def _identity(base=None, lora=None, steps=None, alpha=None, inject_frac=None, **extra) -> dict:
-    return {"base": base, "lora": lora, "steps": steps, "alpha": alpha, "inject_frac": inject_frac, **extra}
+def model_id(base: str | Path, cache_dir: str | Path | None = None) -> str:
+    """A local folder by its content hash; a hub id with the revision of its cached snapshot."""
+    if Path(base).is_dir():
+        return f"sha256:{folder_sha256(Path(base))}"
+    return f"{base}@{hub_revision(str(base), cache_dir) or 'unresolved'}"
+
+
+def _identity(code: tuple, base=None, lora=None, steps=None, alpha=None, inject_frac=None, **extra) -> dict:
+    parts, libraries = code
+    return {"base": base, "lora": lora, "steps": steps, "alpha": alpha, "inject_frac": inject_frac,
+            "code": code_digest(*parts), "libraries": versions(*libraries), **extra}
 
 
 class EditorSource(GoalSource):
@@ -91,7 +111,7 @@ class EditorSource(GoalSource):
         pipe = load_pipeline(context.base, p.dtype, context.lora_dir, p.cpu_offload, context.device)
         self.editor = GoalEditor(pipe, p.resolution, steps, p.alpha, p.inject_frac, p.guidance_scale)
         self._identity = _identity(
-            model_id(context.base), file_sha256(Path(context.lora_dir) / LORA_WEIGHT_NAME), steps, p.alpha,
+            EDITOR_CODE, model_id(context.base), file_sha256(Path(context.lora_dir) / LORA_WEIGHT_NAME), steps, p.alpha,
             p.inject_frac, resolution=p.resolution, guidance_scale=p.guidance_scale, dtype=p.dtype)
 
     def identity(self) -> dict:
@@ -120,7 +140,7 @@ class SusieSource(GoalSource):
             raise ValueError("the susie source needs a trained editor folder (context.susie_dir)")
         self.editor = SusieEditor(context.susie_dir, p.resolution, p.steps, p.susie.guidance_scale,
                                   p.susie.image_guidance_scale)
-        self._identity = _identity(model_id(context.susie_dir), None, p.steps, resolution=p.resolution,
+        self._identity = _identity(EDITOR_CODE, model_id(context.susie_dir), None, p.steps, resolution=p.resolution,
                                    guidance_scale=p.susie.guidance_scale,
                                    image_guidance_scale=p.susie.image_guidance_scale)
 
@@ -144,7 +164,7 @@ class GTSource(GoalSource):
         pass
 
     def identity(self) -> dict:
-        return _identity()
+        return _identity(SIM_CODE)
 
     def generate(self, requests: list[GoalRequest]) -> list[np.ndarray]:
         return [gt_goal(r) for r in requests]
@@ -177,7 +197,7 @@ class DegradedSource(GoalSource):
         self.mode = context.degraded
 
     def identity(self) -> dict:
-        return _identity(mode=self.mode, blur=BLUR_RADIUS_FRACTION, noise=NOISE_STD)
+        return _identity(DEGRADED_CODE, mode=self.mode, blur=BLUR_RADIUS_FRACTION, noise=NOISE_STD)
 
     def generate(self, requests: list[GoalRequest]) -> list[np.ndarray]:
         if self.mode == "other_task":

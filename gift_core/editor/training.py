@@ -10,7 +10,7 @@ from diffusers import FluxFillPipeline
 
 from gift_core.editor.diptych import diptych_mask, make_diptych
 from gift_core.editor.pipeline import fill_condition, latent_image_ids, pack_latents, predict_velocity
-from gift_core.editor.prompt import MAX_SEQUENCE_LENGTH, format_prompt
+from gift_core.editor.prompt import format_prompt, t5_budget
 
 
 @dataclass
@@ -44,10 +44,10 @@ def encode_fill_examples(pipe: FluxFillPipeline, first: np.ndarray, last: np.nda
         parts["clean"].append(pack_latents(pipe, image))
         parts["cond"].append(fill_condition(pipe, image, mask_t, torch.Generator().manual_seed(start)))
         embeds, pooled, _ = pipe.encode_prompt([format_prompt(i) for i in instructions[start:stop]], None,
-                                               max_sequence_length=MAX_SEQUENCE_LENGTH)
+                                               max_sequence_length=t5_budget(pipe))
         parts["prompt_embeds"].append(embeds)
         parts["pooled"].append(pooled)
-    empty_embeds, empty_pooled, text_ids = pipe.encode_prompt([""], None, max_sequence_length=MAX_SEQUENCE_LENGTH)
+    empty_embeds, empty_pooled, text_ids = pipe.encode_prompt([""], None, max_sequence_length=t5_budget(pipe))
     return FillExamples(**{k: torch.cat(v) for k, v in parts.items()}, empty_embeds=empty_embeds,
                         empty_pooled=empty_pooled, text_ids=text_ids, img_ids=latent_image_ids(pipe, 1, r, 2 * r))
 
