@@ -2,19 +2,25 @@
 
 import json
 import multiprocessing as mp
+import os
+import shutil
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from gift_core.editor.sources import SourceContext, blur_noise, build_source
+from gift_core.editor.io import code_digest
+from gift_core.editor.pipeline import LORA_WEIGHT_NAME
+from gift_core.editor.sources import SourceContext, blur_noise, build_source, editor_identity, model_id
 from gift_core.goals import GoalCache, GoalRequest, cache_key, episode_requests, generate_goals, load_goals, save_goal_index
 from gift_core.sim.base import EpisodeSpec
 from gift_core.sim.rollout import run_expert
 from editor_helpers import scene, tiny_params, write_many
 
+ROOT = Path(__file__).resolve().parent.parent
 IDENTITY = {"base": "sha256:abc", "lora": "def", "steps": 20, "alpha": 0.5, "inject_frac": 0.25}
 
 
@@ -115,3 +121,94 @@ def test_gt_and_other_task_sources_on_the_tabletop_sim(tmp_path):
     (goal,) = other.generate([GoalRequest(spec, episode[1], episode[2], 7)])
     assert goal.shape == (64, 64, 3) and not np.array_equal(goal, expert.goal_image)
     assert json.loads((tmp_path / "gt.json").read_text()) == index
+
+
+# Edits that change the goals but not the params (the issue measured up to 3, 6 and 24 grey levels for the
+# first three), each as (file under gift_core/, text, replacement), and the digest that must notice them.
+CODE_EDITS = {
+    "prompt template": ("editor", "editor/prompt.py", "A side-by-side image", "A side by side image"),
+    "token budget": ("editor", "editor/prompt.py", "FLUX_T5_MAX_LENGTH = 512", "FLUX_T5_MAX_LENGTH = 256"),
+    "solver": ("editor", "editor/pipeline.py", "z + h * self.velocity(midpoint, sigma + 0.5 * h, *model_inputs)",
+               "z + h * self.velocity(z, sigma, *model_inputs)"),
+    "expert": ("sim", "sim/tabletop/expert.py", "import numpy as np", "import numpy as np  # changed"),
+}
+
+
+def _package_copy(tmp_path: Path, name: str = "checkout") -> Path:
+    root = tmp_path / name
+    shutil.copytree(ROOT / "gift_core", root / "gift_core", ignore=shutil.ignore_patterns("__pycache__"))
+    return root
+
+
+@pytest.mark.parametrize("edit", CODE_EDITS)
+def test_a_code_change_turns_a_hit_into_a_miss(tmp_path, edit):
+    part, file, old, new = CODE_EDITS[edit]
+    obs = scene(10, 10, "red")
+    root = _package_copy(tmp_path)
+    identity = {**IDENTITY, "code": code_digest(part)}
+    cache = GoalCache(tmp_path / "cache")
+    key = cache_key(obs, "pick up the red cube", "ours", 42, identity)
+    cache.put(key, obs, {})
+    unchanged = {**IDENTITY, "code": code_digest(part, root=root / "gift_core")}
+    assert cache_key(obs, "pick up the red cube", "ours", 42, unchanged) in cache   # same code: a hit
+    edited = _package_copy(tmp_path, "edited")   # a fresh root: code_digest reads each tree once per process
+    target = edited / "gift_core" / file
+    assert old in target.read_text(), f"{file} no longer holds {old!r}"
+    target.write_text(target.read_text().replace(old, new))
+    changed = {**IDENTITY, "code": code_digest(part, root=edited / "gift_core")}
+    assert cache_key(obs, "pick up the red cube", "ours", 42, changed) not in cache
+
+
+def test_every_source_identity_holds_its_code_digest(tmp_path):
+    base, lora = tmp_path / "base", tmp_path / "lora"
+    base.mkdir(), lora.mkdir()
+    (base / "model_index.json").write_text("{}")
+    (lora / LORA_WEIGHT_NAME).write_bytes(b"weights")
+    context = SourceContext(editor=tiny_params(), base=base, lora_dir=lora)
+    assert editor_identity(context, 4)["code"] == code_digest("editor")
+    assert editor_identity(context, 4)["libraries"]["diffusers"]
+    assert build_source("gt", context).identity()["code"] == code_digest("sim")
+    assert build_source("degraded", context).identity()["code"] == code_digest("sim", "editor/sources.py")
+
+
+def test_hub_base_is_keyed_by_its_cached_revision(tmp_path):
+    repo = tmp_path / "models--black-forest-labs--FLUX.1-Fill-dev"
+    (repo / "refs").mkdir(parents=True)
+    assert model_id("black-forest-labs/FLUX.1-Fill-dev", tmp_path) == "black-forest-labs/FLUX.1-Fill-dev@unresolved"
+    ids = []
+    for commit in ("a" * 40, "b" * 40):   # the hub's layout: refs/main names the snapshot folder
+        (repo / "snapshots" / commit).mkdir(parents=True)
+        (repo / "refs" / "main").write_text(commit)
+        ids.append(model_id("black-forest-labs/FLUX.1-Fill-dev", tmp_path))
+    assert ids == [f"black-forest-labs/FLUX.1-Fill-dev@{c}" for c in ("a" * 40, "b" * 40)]
+
+
+GT_RUN = """
+import json, sys
+sys.path.insert(0, {tests!r})
+from editor_helpers import scene, tiny_params
+from gift_core.editor.sources import SourceContext, build_source
+from gift_core.goals import generate_goals
+from gift_core.sim.base import EpisodeSpec
+episodes = [(EpisodeSpec("tabletop", "pick", "visual_matching", i), scene(5 + 7 * i, 10, "red"), "pick") for i in range(3)]
+gt = [scene(60, 90, "red")] * 3
+print(json.dumps(generate_goals(episodes, build_source("gt", SourceContext(editor=tiny_params())), 42, {cache!r},
+                                progress=False, gt_goals=gt)[1]))
+"""
+
+
+def test_gt_goals_are_regenerated_after_a_sim_change(tmp_path):
+    cache = str(tmp_path / "cache")
+    episodes = [(EpisodeSpec("tabletop", "pick", "visual_matching", i), scene(5 + 7 * i, 10, "red"), "pick")
+                for i in range(3)]
+    gt = [scene(60, 90, "red")] * 3
+    source = build_source("gt", SourceContext(editor=tiny_params()))
+    assert generate_goals(episodes, source, 42, cache, progress=False, gt_goals=gt)[1]["generated"] == 3
+    assert generate_goals(episodes, source, 42, cache, progress=False, gt_goals=gt)[1]["hits"] == 3
+    root = _package_copy(tmp_path)
+    _, file, old, new = CODE_EDITS["expert"]
+    (root / "gift_core" / file).write_text((root / "gift_core" / file).read_text().replace(old, new))
+    run = subprocess.run([sys.executable, "-c", GT_RUN.format(tests=str(ROOT / "tests"), cache=cache)],
+                         cwd=root, env={**os.environ, "PYTHONPATH": str(root)}, capture_output=True, text=True,
+                         check=True)
+    assert json.loads(run.stdout.strip().splitlines()[-1])["generated"] == 3

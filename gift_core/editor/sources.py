@@ -103,6 +103,13 @@ def _identity(code: tuple, base=None, lora=None, steps=None, alpha=None, inject_
             "code": code_digest(*parts), "libraries": versions(*libraries), **extra}
 
 
+def editor_identity(context: SourceContext, steps: int) -> dict:
+    p = context.editor
+    return _identity(EDITOR_CODE, model_id(context.base), file_sha256(Path(context.lora_dir) / LORA_WEIGHT_NAME),
+                     steps, p.alpha, p.inject_frac, resolution=p.resolution, guidance_scale=p.guidance_scale,
+                     dtype=p.dtype)
+
+
 class EditorSource(GoalSource):
     def __init__(self, context: SourceContext, steps: int):
         p = context.editor
@@ -110,9 +117,7 @@ class EditorSource(GoalSource):
             raise ValueError("the editor sources need a trained LoRA folder (context.lora_dir)")
         pipe = load_pipeline(context.base, p.dtype, context.lora_dir, p.cpu_offload, context.device)
         self.editor = GoalEditor(pipe, p.resolution, steps, p.alpha, p.inject_frac, p.guidance_scale)
-        self._identity = _identity(
-            EDITOR_CODE, model_id(context.base), file_sha256(Path(context.lora_dir) / LORA_WEIGHT_NAME), steps, p.alpha,
-            p.inject_frac, resolution=p.resolution, guidance_scale=p.guidance_scale, dtype=p.dtype)
+        self._identity = editor_identity(context, steps)   # after loading: a hub base's revision is now cached
 
     def identity(self) -> dict:
         return self._identity
