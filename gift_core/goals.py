@@ -13,6 +13,7 @@ import fcntl
 import hashlib
 import io
 import json
+import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -126,7 +127,9 @@ def generate_goals(episodes: list[tuple], source: "GoalSource", seed: int, cache
                    progress: bool = True, gt_goals: list[np.ndarray] | None = None) -> tuple[dict[str, str], dict]:
     """Fill the cache for every (spec, observation, instruction) episode; returns (spec.key -> cache key, stats).
 
-    Hits are skipped, misses generated in batches of source.batch_size.
+    Hits are skipped, misses generated in batches of source.batch_size. The first two misses are generated
+    alone and the second (warm) one is timed: that batch-1 latency, model loading excluded, is stored as
+    `seconds_per_goal` in the sidecar of every entry this call writes.
     """
     cache = GoalCache(cache_dir)
     identity = source.identity()
@@ -140,16 +143,30 @@ def generate_goals(episodes: list[tuple], source: "GoalSource", seed: int, cache
         else:
             misses.append(GoalRequest(spec, observation, instruction, item_seed(key),
                                       None if gt_goals is None else gt_goals[i]))
+    singles, latency = [], None
+    for request in misses[:2]:
+        started = time.perf_counter()
+        singles.append(source.generate([request])[0])
+        latency = time.perf_counter() - started
+    batches = [(misses[:2], singles)] + [(misses[s : s + source.batch_size], None)
+                                         for s in range(2, len(misses), source.batch_size)]
     written = 0
-    for start in range(0, len(misses), source.batch_size):
-        batch = misses[start : start + source.batch_size]
-        for request, goal in zip(batch, source.generate(batch)):
-            key = index[request.spec.key]
-            written += cache.put(key, goal, {"spec": request.spec.key, "instruction": request.instruction,
-                                             "source": source.name, "seed": seed, "identity": identity})
+    for batch, goals in batches:
+        for request, goal in zip(batch, source.generate(batch) if goals is None else goals):
+            written += cache.put(index[request.spec.key], goal, {
+                "spec": request.spec.key, "instruction": request.instruction, "source": source.name, "seed": seed,
+                "identity": identity, "seconds_per_goal": latency})
             bar.update()
     bar.close()
     return index, {"episodes": len(episodes), "hits": len(episodes) - len(misses), "generated": written}
+
+
+def seconds_per_goal(keys, cache_dir: str | Path) -> float | None:
+    """Mean batch-1 generation latency stored with the entries (the same whether they were generated or hit)."""
+    cache = GoalCache(cache_dir)
+    values = [cache.meta(key).get("seconds_per_goal") for key in keys]
+    values = [v for v in values if v is not None]
+    return float(np.mean(values)) if values else None
 
 
 def save_goal_index(index: dict[str, str], path: str | Path) -> None:

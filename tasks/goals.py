@@ -18,7 +18,7 @@ from gift_core.config import Params
 from gift_core.editor.data import load_triples
 from gift_core.editor.sources import SourceContext, build_source
 from gift_core.evaluate import eval_specs
-from gift_core.goals import episode_requests, generate_goals, save_goal_index
+from gift_core.goals import episode_requests, generate_goals, save_goal_index, seconds_per_goal
 from gift_core.quality import measure_edit_quality
 from tasks.editor import editor_base
 from tasks.evaluate import shard
@@ -81,8 +81,8 @@ def goals(params: Params, source: str, seed: int) -> dict:
         metrics = {"source": source, "seed": seed, "episodes": len(index), "shards": len(shards),
                    "generated": generated,
                    "hits": sum(stats["hits"] for _, stats in parts), "seconds": seconds,
-                   "seconds_per_goal": seconds / generated * workers if generated else None}
-        write_metrics(paths.metrics_path("goals", name), {k: v for k, v in metrics.items() if v is not None})
+                   "seconds_per_goal": seconds_per_goal(index.values(), cache_dir)}  # batch-1, from the sidecars
+        write_metrics(paths.metrics_path("goals", name), metrics)
         return metrics
 
 

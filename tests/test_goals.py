@@ -15,7 +15,8 @@ import pytest
 from gift_core.editor.io import code_digest
 from gift_core.editor.pipeline import LORA_WEIGHT_NAME
 from gift_core.editor.sources import SourceContext, blur_noise, build_source, editor_identity, model_id
-from gift_core.goals import GoalCache, GoalRequest, cache_key, episode_requests, generate_goals, load_goals, save_goal_index
+from gift_core.goals import (GoalCache, GoalRequest, cache_key, episode_requests, generate_goals, load_goals,
+                             save_goal_index, seconds_per_goal)
 from gift_core.sim.base import EpisodeSpec
 from gift_core.sim.rollout import run_expert
 from editor_helpers import scene, tiny_params, write_many
@@ -212,3 +213,16 @@ def test_gt_goals_are_regenerated_after_a_sim_change(tmp_path):
                          cwd=root, env={**os.environ, "PYTHONPATH": str(root)}, capture_output=True, text=True,
                          check=True)
     assert json.loads(run.stdout.strip().splitlines()[-1])["generated"] == 3
+
+
+def test_seconds_per_goal_is_stored_with_each_entry_and_read_back_on_hits(tmp_path):
+    """The batch-1 latency lives in the sidecars, so an all-hits rerun reports what the generating run did."""
+    source = build_source("degraded", SourceContext(editor=tiny_params()))
+    episodes = _episodes(5)
+    gt = [scene(60, 90, "red") for _ in episodes]
+    index, stats = generate_goals(episodes, source, 42, tmp_path, progress=False, gt_goals=gt)
+    stored = {GoalCache(tmp_path).meta(key)["seconds_per_goal"] for key in index.values()}
+    assert len(stored) == 1 and 0 < stored.pop() < 5
+    first = seconds_per_goal(index.values(), tmp_path)
+    again, stats = generate_goals(episodes, source, 42, tmp_path, progress=False, gt_goals=gt)
+    assert stats["hits"] == 5 and seconds_per_goal(again.values(), tmp_path) == first
