@@ -48,8 +48,6 @@ stages:
         - gift_core/encoders.py
         - gift_core/features.py
         - tasks/features.py
-      params:
-        - encoders
       outs:
         - data/features/${key}
 

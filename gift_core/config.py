@@ -8,15 +8,50 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import importlib
 import json
 import os
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+
+# Each vocabulary comes from its registry, imported when a value is first validated (no import cycle;
+# gift_core.policies and gift_core.injection import torch, the others stay light).
+REGISTRIES = {
+    "setting": ("gift_core.sim.base", "SETTINGS"),
+    "goal source": ("gift_core.editor.sources", "SOURCES"),
+    "degraded mode": ("gift_core.editor.sources", "DEGRADED_MODES"),
+    "injection": ("gift_core.injection", "INJECTIONS"),
+    "backbone": ("gift_core.policies", "POLICIES"),
+}
+
+
+def registered_names(kind: str):
+    module, name = REGISTRIES[kind]
+    return getattr(importlib.import_module(module), name)
+
+
+def check_registered(kind: str, names) -> None:
+    valid = registered_names(kind)
+    unknown = [n for n in ([names] if isinstance(names, str) else names) if n not in valid]
+    if unknown:
+        raise ValueError(f"unknown {kind}(s) {unknown}; registered: {sorted(valid)}")
+
+
+def registered(kind: str):
+    """A str that must be a name of the `kind` registry."""
+    def check(value: str) -> str:
+        check_registered(kind, value)
+        return value
+    return Annotated[str, AfterValidator(check)]
+
+
+Setting = registered("setting")
+GoalSource = registered("goal source")
 
 
 class ConfigError(ValueError):
@@ -30,7 +65,7 @@ class Section(BaseModel):
 class DatasetParams(Section):
     """Shared by every benchmark's demonstrations."""
 
-    setting: Literal["visual_matching", "variant_aggregation"] = "visual_matching"
+    setting: Setting = "visual_matching"
     image_size: int = Field(ge=32, le=512)
     wrist_camera: bool = False
     seed: int = Field(ge=0)
@@ -43,12 +78,7 @@ class BenchmarkParams(Section):
     task_families: list[str] = Field(min_length=1)
     episodes_per_task: int = Field(ge=2)
     # evaluation settings for this benchmark (default: evaluate.settings)
-    settings: list[Literal["visual_matching", "variant_aggregation"]] | None = Field(default=None, min_length=1)
-
-
-class EncoderParams(Section):
-    image: Literal["mobilenet_v2"] = "mobilenet_v2"
-    text: Literal["all-minilm-l6-v2"] = "all-minilm-l6-v2"
+    settings: list[Setting] | None = Field(default=None, min_length=1)
 
 
 class TrainParams(Section):
@@ -59,14 +89,13 @@ class TrainParams(Section):
 
 
 class FinetuneParams(TrainParams):
-    schedule: Literal["constant"] = "constant"
     variants: list[str] = Field(min_length=1)
 
 
 class VariantParams(Section):
     goal: bool = True
     semantic_contrast: bool = True
-    injection: Literal["zeroconv", "film", "cross_attn"] = "zeroconv"
+    injection: registered("injection") = "zeroconv"
     use_language: bool = True
 
 
@@ -82,11 +111,24 @@ class LoraParams(Section):
     alpha: float = Field(gt=0.0)
     init: Literal["gaussian", "default"] = "gaussian"
     epochs: int = Field(ge=1)
-    batch_size: int = Field(ge=1)
-    grad_accum: int = Field(ge=1)
+    batch_size: int = Field(ge=1)        # per device
+    effective_batch: int = Field(ge=1)   # per optimizer step over every device, reached by accumulation
     lr: float = Field(gt=0.0, lt=1.0)
     text_dropout: float = Field(ge=0.0, le=1.0)
     image_dropout: float = Field(ge=0.0, le=1.0)
+
+    @model_validator(mode="after")
+    def _effective_batch_divides(self) -> "LoraParams":
+        self.accumulation(1)
+        return self
+
+    def accumulation(self, world_size: int) -> int:
+        """Micro-batches per optimizer step: effective_batch / (batch_size x world_size), which must divide."""
+        per_pass = self.batch_size * world_size
+        if self.effective_batch % per_pass:
+            raise ValueError(f"effective_batch {self.effective_batch} is not a multiple of batch_size "
+                             f"{self.batch_size} x {world_size} device(s)")
+        return self.effective_batch // per_pass
 
 
 class SusieParams(Section):
@@ -124,20 +166,17 @@ class EditorParams(Section):
         return value
 
 
-GoalSource = Literal["gt", "ours", "turbo", "susie", "degraded"]
-
-
 class GoalParams(Section):
     seed: int = Field(ge=0)
     sources: list[GoalSource] = Field(min_length=1)
     seed_source: GoalSource = "ours"
     extra_seeds: list[int] = []
-    degraded: Literal["blur_noise", "other_task"] = "blur_noise"
+    degraded: registered("degraded mode") = "blur_noise"
 
 
 class EvaluateParams(Section):
     benchmarks: list[str] = Field(min_length=1)
-    settings: list[Literal["visual_matching", "variant_aggregation"]] = Field(min_length=1)
+    settings: list[Setting] = Field(min_length=1)
     trials_per_task: int = Field(ge=1)
     seed_offset: int = Field(ge=0)
     workers: int = Field(ge=1)
@@ -148,7 +187,7 @@ class EvaluateParams(Section):
 class AblationParams(Section):
     benchmark: str = "tabletop"
     backbone: str
-    setting: Literal["visual_matching", "variant_aggregation"] = "visual_matching"
+    setting: Setting = "visual_matching"
     variants: list[str]
     goal_sources: list[GoalSource]
 
@@ -168,7 +207,6 @@ class Params(Section):
     seed: int = Field(ge=0)
     dataset: DatasetParams
     benchmarks: dict[str, BenchmarkParams] = Field(min_length=1)
-    encoders: EncoderParams
     backbones: list[str] = Field(min_length=1)
     pretrain: TrainParams
     finetune: FinetuneParams
@@ -187,6 +225,10 @@ class Params(Section):
         unknown = [b for b in self.benchmarks if b not in BENCHMARKS]
         if unknown:
             raise ValueError(f"benchmarks: unknown benchmark(s) {unknown}; valid: {sorted(BENCHMARKS)}")
+        try:
+            check_registered("backbone", list(self.backbones))
+        except ValueError as error:
+            raise ValueError(f"backbones: {error}") from None
         for key, names in (("evaluate.benchmarks", self.evaluate.benchmarks),
                            ("ablations.benchmark", [self.ablations.benchmark])):
             missing = [b for b in names if b not in self.benchmarks]

@@ -7,7 +7,7 @@ benchmarks:
     task_families: [pick, move_near, drawer, put_in_drawer, stack, put_on, put_in_basket]
     episodes_per_task: 1000
 pretrain: {epochs: 1, batch_size: 256, lr: 1.0e-5}     # public checkpoints stand here at paper scale
-finetune: {epochs: 1, batch_size: 256, lr: 1.0e-5, schedule: constant}
+finetune: {epochs: 1, batch_size: 256, lr: 1.0e-5}
 editor:
   base: black-forest-labs/FLUX.1-Fill-dev
   resolution: 512
@@ -18,7 +18,7 @@ editor:
   dtype: bfloat16
   gradient_checkpointing: true
   cpu_offload: true
-  lora: {rank: 32, alpha: 32, init: gaussian, epochs: 3, batch_size: 6, grad_accum: 6, lr: 1.0e-4,
+  lora: {rank: 32, alpha: 32, init: gaussian, epochs: 3, batch_size: 6, effective_batch: 144, lr: 1.0e-4,
          text_dropout: 0.1, image_dropout: 0.1}
 evaluate:
   benchmarks: [tabletop]

@@ -10,7 +10,7 @@ editor:
   steps: 4
   turbo_steps: 2
   pretrain: {vae_steps: 20, transformer_steps: 20, batch_size: 4}
-  lora: {epochs: 1, batch_size: 2, grad_accum: 1}
+  lora: {epochs: 1, batch_size: 2, effective_batch: 2}
   susie: {train_steps: 20, batch_size: 4}
 goals:
   sources: [gt, ours]

@@ -38,7 +38,7 @@ def tiny_params(**editor) -> EditorParams:
     values = dict(
         resolution=32, steps=4, turbo_steps=2, alpha=0.5, inject_frac=0.25, guidance_scale=30.0,
         pretrain=dict(vae_steps=4, transformer_steps=4, batch_size=4, lr=1e-3),
-        lora=dict(rank=32, alpha=32, init="gaussian", epochs=1, batch_size=4, grad_accum=2, lr=1e-3,
+        lora=dict(rank=32, alpha=32, init="gaussian", epochs=1, batch_size=4, effective_batch=8, lr=1e-3,
                   text_dropout=0.1, image_dropout=0.1),
         susie=dict(train_steps=4, batch_size=4, lr=1e-3, text_dropout=0.05, image_dropout=0.05,
                    guidance_scale=7.5, image_guidance_scale=1.5),

@@ -86,3 +86,50 @@ def test_every_stage_in_dvc_yaml_resolves_to_a_function():
     assert named <= set(STAGES), named - set(STAGES)
     for name in STAGES:
         assert callable(stage_function(name))
+
+
+@pytest.mark.parametrize("overlay, key", [
+    ({"backbones": ["mini-typo"]}, "backbones"),
+    ({"evaluate": {"settings": ["visual_match"]}}, "evaluate.settings"),
+    ({"dataset": {"setting": "variant_agregation"}}, "dataset.setting"),
+    ({"ablations": {"setting": "vm"}}, "ablations.setting"),
+    ({"variants": {"film": {"injection": "flim"}}}, "variants.film.injection"),
+    ({"goals": {"sources": ["gt", "ours", "turbo", "susie", "degraded", "oracle"]}}, "goals.sources"),
+    ({"evaluate": {"goal_source": "oracle"}}, "evaluate.goal_source"),
+    ({"goals": {"degraded": "smudge"}}, "goals.degraded"),
+])
+def test_every_name_is_checked_against_its_registry(overlay, key):
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.") + r".*unknown"):
+        validate_params(deep_merge(RAW, overlay))
+
+
+def test_vocabularies_are_the_registries():
+    from gift_core.editor.sources import SOURCES
+    from gift_core.injection import INJECTIONS
+    from gift_core.policies import POLICIES
+    from gift_core.sim.base import SETTINGS
+    from gift_core.config import registered_names
+
+    assert registered_names("backbone") is POLICIES and registered_names("goal source") is SOURCES
+    assert registered_names("injection") is INJECTIONS and registered_names("setting") is SETTINGS
+
+
+@pytest.mark.parametrize("knob", [("finetune", "schedule"), ("encoders",)])
+def test_knobs_no_code_reads_are_gone(knob):
+    raw = copy.deepcopy(RAW)
+    raw.setdefault(knob[0], {})
+    if len(knob) == 2:
+        raw[knob[0]][knob[1]] = "constant"
+    with pytest.raises(ConfigError, match=".".join(knob).replace(".", r"\.") + ": unknown key"):
+        validate_params(raw)
+
+
+def test_editor_effective_batch_is_reached_by_accumulation():
+    paper = load_params(ROOT / "params.yaml", "paper").editor.lora
+    assert paper.effective_batch == 144 and paper.batch_size == 6
+    assert [paper.accumulation(n) for n in (1, 4, 24)] == [24, 6, 1]   # the paper: 6 per device x 4 GPUs x 6
+    with pytest.raises(ValueError, match="not a multiple of batch_size 6 x 5"):
+        paper.accumulation(5)
+    raw = deep_merge(RAW, {"editor": {"lora": {"batch_size": 5, "effective_batch": 144}}})
+    with pytest.raises(ConfigError, match=r"editor\.lora.*effective_batch 144 is not a multiple"):
+        validate_params(raw)

@@ -8,6 +8,7 @@ proj_mlp and proj_out. Text encoders and VAE stay frozen. Saved in diffusers' Lo
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -62,6 +63,7 @@ def train_editor_lora(triples: Triples, base: str | Path, out_dir: str | Path, p
     optimizer = torch.optim.AdamW(trainable, lr=p.lr)
     generator = torch.Generator().manual_seed(seed)
     transformer.train()
+    accumulation = p.accumulation(int(os.environ.get("WORLD_SIZE", "1")))   # WORLD_SIZE: set by accelerate launch
     epoch_losses, updates = [], 0
     for epoch in tqdm(range(p.epochs), desc="editor LoRA", leave=False):
         losses = []
@@ -69,9 +71,9 @@ def train_editor_lora(triples: Triples, base: str | Path, out_dir: str | Path, p
         for i, index in enumerate(micro_batches):
             loss = flow_matching_loss(transformer, examples, index, generator, params.guidance_scale,
                                       p.text_dropout, p.image_dropout)
-            (loss / p.grad_accum).backward()
+            (loss / accumulation).backward()
             losses.append(loss.item())
-            if (i + 1) % p.grad_accum == 0 or i + 1 == len(micro_batches):
+            if (i + 1) % accumulation == 0 or i + 1 == len(micro_batches):
                 torch.nn.utils.clip_grad_norm_(trainable, 1.0)
                 optimizer.step()
                 optimizer.zero_grad()

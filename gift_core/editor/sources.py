@@ -6,6 +6,8 @@
 - degraded: a deliberately corrupted goal, per goals.degraded: `blur_noise` blurs and noises the GT goal;
             `other_task` is the GT goal of the same seed and setting in a different task family;
 - gt:       the last frame of the expert demo from the same initial state.
+
+The editors (diffusers) are imported where a source is built, so naming the sources (config validation) is cheap.
 """
 
 from __future__ import annotations
@@ -21,8 +23,6 @@ from PIL import Image, ImageFilter
 
 from gift_core.config import EditorParams
 from gift_core.editor.io import code_digest, file_sha256, folder_sha256, versions
-from gift_core.editor.pipeline import LORA_WEIGHT_NAME, GoalEditor, load_pipeline
-from gift_core.editor.susie import SusieEditor
 from gift_core.goals import GoalRequest
 from gift_core.sim.registry import get_benchmark
 from gift_core.sim.rollout import run_expert
@@ -104,6 +104,8 @@ def _identity(code: tuple, base=None, lora=None, steps=None, alpha=None, inject_
 
 
 def editor_identity(context: SourceContext, steps: int) -> dict:
+    from gift_core.editor.pipeline import LORA_WEIGHT_NAME
+
     p = context.editor
     return _identity(EDITOR_CODE, model_id(context.base), file_sha256(Path(context.lora_dir) / LORA_WEIGHT_NAME),
                      steps, p.alpha, p.inject_frac, resolution=p.resolution, guidance_scale=p.guidance_scale,
@@ -112,6 +114,8 @@ def editor_identity(context: SourceContext, steps: int) -> dict:
 
 class EditorSource(GoalSource):
     def __init__(self, context: SourceContext, steps: int):
+        from gift_core.editor.pipeline import GoalEditor, load_pipeline
+
         p = context.editor
         if context.lora_dir is None:
             raise ValueError("the editor sources need a trained LoRA folder (context.lora_dir)")
@@ -140,6 +144,8 @@ def turbo(context: SourceContext) -> GoalSource:
 @register("susie")
 class SusieSource(GoalSource):
     def __init__(self, context: SourceContext):
+        from gift_core.editor.susie import SusieEditor
+
         p = context.editor
         if context.susie_dir is None:
             raise ValueError("the susie source needs a trained editor folder (context.susie_dir)")
@@ -192,13 +198,14 @@ def other_task_goal(request: GoalRequest) -> np.ndarray:
     return run_expert(dataclasses.replace(spec, task=task), image_size=request.observation.shape[0]).goal_image
 
 
+DEGRADED_MODES = ("blur_noise", "other_task")
+
+
 @register("degraded")
 class DegradedSource(GoalSource):
-    MODES = ("blur_noise", "other_task")
-
     def __init__(self, context: SourceContext):
-        if context.degraded not in self.MODES:
-            raise ValueError(f"unknown degraded mode {context.degraded!r}; valid: {list(self.MODES)}")
+        if context.degraded not in DEGRADED_MODES:
+            raise ValueError(f"unknown degraded mode {context.degraded!r}; valid: {list(DEGRADED_MODES)}")
         self.mode = context.degraded
 
     def identity(self) -> dict:
