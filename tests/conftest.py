@@ -6,3 +6,33 @@ os.environ["HF_HUB_OFFLINE"] = "1"
 os.environ["TRANSFORMERS_OFFLINE"] = "1"
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 os.environ.setdefault("MLFLOW_ALLOW_FILE_STORE", "true")
+
+import time  # noqa: E402
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def smoke(tmp_path_factory):
+    """The smoke pipeline run once per session (`python -m tasks.cli pipeline` in a fresh smoke repo, with a
+    Prefect server); shared by test_pipeline.py and test_kill.py."""
+    import sys
+
+    from smoke_repo import make_smoke_repo, run, stage_metrics
+    from tasks.prefect_server import free_port, start_server, wait_for_server
+
+    repo = tmp_path_factory.mktemp("smoke") / "repo"
+    env = make_smoke_repo(repo)
+    port = free_port()
+    server = start_server(port, str(repo.parent / "prefect-server.log"))
+    api_url = f"http://127.0.0.1:{port}/api"
+    try:
+        wait_for_server(api_url, process=server)
+        env_with_server = {**env, "PREFECT_API_URL": api_url}
+        started = time.perf_counter()
+        run([sys.executable, "-m", "tasks.cli", "pipeline"], repo, env_with_server, timeout=1200)
+        yield {"repo": repo, "env": env, "server_env": env_with_server, "api_url": api_url,
+               "seconds": time.perf_counter() - started, "metrics": stage_metrics(repo)}
+    finally:
+        server.terminate()
+        server.wait(timeout=30)

@@ -3,69 +3,16 @@
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 import yaml
 
-from tasks.prefect_server import free_port, start_server, wait_for_server
+from smoke_repo import run as _run
 
-ROOT = Path(__file__).resolve().parent.parent
-pytestmark = pytest.mark.slow
-
-
-def _run(command: list[str], repo: Path, env: dict, timeout: float = 900, check: bool = True):
-    result = subprocess.run(command, cwd=repo, env=env, capture_output=True, text=True, timeout=timeout)
-    if check and result.returncode:
-        raise AssertionError(f"{' '.join(command)} exited {result.returncode}:\n{result.stdout[-4000:]}\n"
-                             f"{result.stderr[-6000:]}")
-    return result
-
-
-def _copy_checkout(dest: Path) -> None:
-    listed = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True,
-                            text=True, check=True).stdout.split()
-    for name in listed:
-        source = ROOT / name
-        if source.is_file():
-            (dest / name).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(source, dest / name)
-
-
-@pytest.fixture(scope="module")
-def smoke(tmp_path_factory):
-    repo = tmp_path_factory.mktemp("smoke") / "repo"
-    repo.mkdir()
-    _copy_checkout(repo)
-    env = {**os.environ, "PYTHONPATH": str(repo), "PREFECT_HOME": str(repo / ".prefect"),
-           "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "PREFECT_LOGGING_LEVEL": "WARNING",
-           "GIT_AUTHOR_NAME": "gift-test", "GIT_AUTHOR_EMAIL": "test@localhost",
-           "GIT_COMMITTER_NAME": "gift-test", "GIT_COMMITTER_EMAIL": "test@localhost"}
-    env.pop("PREFECT_API_URL", None)
-    env.pop("GIFT_PROFILE", None)
-    bin_dir = str(Path(sys.executable).parent)
-    env["PATH"] = bin_dir + os.pathsep + env["PATH"]
-    _run(["git", "init", "-q"], repo, env)
-    _run([sys.executable, "-m", "tasks.cli", "use-profile", "smoke"], repo, env)
-    _run(["git", "add", "-A"], repo, env)
-    _run(["git", "commit", "-qm", "smoke"], repo, env)
-    port = free_port()
-    server = start_server(port, str(repo.parent / "prefect-server.log"))
-    api_url = f"http://127.0.0.1:{port}/api"
-    try:
-        wait_for_server(api_url, process=server)
-        env_with_server = {**env, "PREFECT_API_URL": api_url}
-        started = time.perf_counter()
-        _run([sys.executable, "-m", "tasks.cli", "pipeline"], repo, env_with_server, timeout=1200)
-        yield {"repo": repo, "env": env, "server_env": env_with_server, "seconds": time.perf_counter() - started}
-    finally:
-        server.terminate()
-        server.wait(timeout=30)
+pytestmark = pytest.mark.slow   # the `smoke` fixture (tests/conftest.py) runs the whole pipeline once per session
 
 
 def test_reports_come_from_stage_metrics(smoke):

@@ -1,0 +1,72 @@
+"""kill -9: the smoke pipeline SIGKILLed at several points (no handler runs) and `dvc repro` run again each time
+ends with the metrics of an uninterrupted run (the `smoke` fixture) and no partial file anywhere."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+from smoke_repo import kill_group, make_smoke_repo, run, spawn_group, stage_metrics
+
+pytestmark = pytest.mark.slow
+
+OUTPUT_DIRS = ("data", "models", "goals", "metrics")
+LEFTOVER_MARKS = (".partial-", ".tmp-", ".old")
+
+
+def leftovers(repo: Path) -> list[str]:
+    """Half-written files and folders (gift_core.atomic's temp names, and resumable checkpoints) under the outputs."""
+    found = []
+    for top in OUTPUT_DIRS:
+        for path in (repo / top).rglob("*") if (repo / top).exists() else []:
+            if any(mark in path.name for mark in LEFTOVER_MARKS) or path.name.startswith("checkpoint-"):
+                found.append(str(path.relative_to(repo)))
+    return sorted(found)
+
+
+def sidecars(repo: Path, cache: str) -> int:
+    return len(list((repo / "goals" / "cache" / cache).glob("*/*.json")))
+
+
+def running(log: Path, stage: str) -> bool:
+    return log.exists() and f"Running stage '{stage}" in log.read_text()
+
+
+# (name, condition on (repo, log, goal sidecars before this run) that says we are inside, then a delay)
+KILL_POINTS = [
+    ("inside a dataset write", lambda repo, log, _: any((repo / "data" / "datasets").glob("*.partial-*")), 1.0),
+    ("inside a training step", lambda repo, log, _: running(log, "pretrain@")
+     and any((repo / "models" / "policies").glob("*/*-base")), 2.0),
+    ("inside a goal write", lambda repo, log, before: sidecars(repo, "ours-42") > before, 0.0),
+    ("inside an evaluation", lambda repo, log, _: running(log, "evaluate@"), 4.0),
+]
+
+
+def test_sigkill_at_several_points_then_repro_matches_an_uninterrupted_run(smoke, tmp_path):
+    repo = tmp_path / "repo"
+    env = {**make_smoke_repo(repo), "PREFECT_API_URL": smoke["api_url"], "PYTHONUNBUFFERED": "1"}  # log lines at once
+    started, report = time.perf_counter(), []
+    for name, inside, delay in KILL_POINTS:
+        log = tmp_path / f"repro-{len(report)}.log"
+        before = sidecars(repo, "ours-42")
+        process = spawn_group(["dvc", "repro"], repo, env, log)
+        deadline = time.time() + 900
+        while process.poll() is None and not inside(repo, log, before) and time.time() < deadline:
+            time.sleep(0.05)
+        if process.poll() is not None:
+            report.append({"point": name, "killed": False, "left": leftovers(repo)})
+            continue
+        time.sleep(delay)
+        kill_group(process)
+        report.append({"point": name, "killed": True, "left": leftovers(repo)})
+    final = run(["dvc", "repro"], repo, env, timeout=1200)
+    seconds = time.perf_counter() - started
+    print(json.dumps({"seconds": round(seconds, 1), "kills": report}, indent=1))
+    (tmp_path / "kill-report.json").write_text(json.dumps({"seconds": seconds, "kills": report}, indent=1))
+    assert sum(k["killed"] for k in report) >= 3, report
+    assert "Running stage" not in run(["dvc", "repro"], repo, env).stdout, final.stdout   # and it is all done
+    assert leftovers(repo) == [], leftovers(repo)
+    assert stage_metrics(repo) == smoke["metrics"]
