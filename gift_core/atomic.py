@@ -32,9 +32,11 @@ def fsync_path(path: Path) -> None:
 
 
 def write_file(path: str | Path, data: bytes | str | Callable[[Path], object]) -> None:
-    """Replace path with data in one rename; a failure leaves the old content (or no file) as it was."""
+    """Replace path with data in one rename; a failure leaves the old content (or no file) as it was.
+    Temp files of this path that a killed writer left are removed first."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    _remove_dead(path.parent.glob(f".{path.name}{TEMP}*"), TEMP)
     tmp = path.with_name(f".{path.name}{TEMP}{os.getpid()}-{threading.get_ident()}")
     try:
         if callable(data):
@@ -59,6 +61,17 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def _remove_dead(paths, mark: str) -> None:
+    """Remove the temp files / folders (named `...<mark><pid>...`) whose writer is no longer running."""
+    for path in paths:
+        pid = path.name.rsplit(mark, 1)[1].split("-")[0]
+        if not pid.isdigit() or not _alive(int(pid)):
+            if path.is_dir():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+
+
 def recover_dir(out_dir: str | Path) -> None:
     """Undo what a crashed replace_dir left: restore `<name>.old` if out_dir is missing, else drop it; remove
     the partial folders of writers that are no longer running."""
@@ -71,10 +84,7 @@ def recover_dir(out_dir: str | Path) -> None:
             os.rename(aside, out_dir)
         fsync_path(out_dir.parent)
     if out_dir.parent.exists():
-        for partial in out_dir.parent.glob(f"{out_dir.name}{PARTIAL}*"):
-            pid = partial.name[len(out_dir.name) + len(PARTIAL):]
-            if not pid.isdigit() or not _alive(int(pid)) or int(pid) == os.getpid():
-                shutil.rmtree(partial, ignore_errors=True)
+        _remove_dead(out_dir.parent.glob(f"{out_dir.name}{PARTIAL}*"), PARTIAL)
 
 
 def _fsync_tree(folder: Path) -> None:
@@ -91,6 +101,7 @@ def replace_dir(out_dir: str | Path):
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     recover_dir(out_dir)
     partial = out_dir.with_name(f"{out_dir.name}{PARTIAL}{os.getpid()}")
+    shutil.rmtree(partial, ignore_errors=True)   # left by a dead process whose pid this one reuses
     partial.mkdir()
     try:
         yield partial

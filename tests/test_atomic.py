@@ -14,25 +14,26 @@ from gift_core.atomic import recover_dir, replace_dir, write_file
 
 ROOT = Path(__file__).resolve().parent.parent
 
-# Runs replace_dir in a child that dies (os._exit, no cleanup runs) at the n-th os.rename / rmtree call.
+# Runs replace_dir in a child that dies (os._exit: no cleanup runs) at one step of the swap.
 CRASHING_CHILD = textwrap.dedent("""
     import os, shutil, sys
     from pathlib import Path
     import gift_core.atomic as atomic
-    out, die_at = Path(sys.argv[1]), int(sys.argv[2])
-    calls = [0]
-    def crash_at(real):
-        def wrapped(*args, **kwargs):
-            calls[0] += 1
-            if calls[0] == die_at:
-                os._exit(9)
-            return real(*args, **kwargs)
-        return wrapped
-    atomic.os.rename = crash_at(os.rename)
-    atomic.shutil.rmtree = crash_at(shutil.rmtree)
+    out, step = Path(sys.argv[1]), sys.argv[2]
+    renames, real_rename, real_rmtree = [], os.rename, shutil.rmtree
+    def rename(source, target):
+        renames.append(source)
+        if (step, len(renames)) in (("aside", 1), ("swap", 2)):
+            os._exit(9)
+        real_rename(source, target)
+    def rmtree(path, **kwargs):
+        if step == "delete" and str(path).endswith(".old"):
+            os._exit(9)
+        real_rmtree(path, **kwargs)
+    atomic.os.rename, atomic.shutil.rmtree = rename, rmtree
     with atomic.replace_dir(out) as tmp:
         (tmp / "value.txt").write_text("new")
-        if die_at == 0:
+        if step == "build":
             os._exit(9)
 """)
 
@@ -42,19 +43,19 @@ def _folder_value(out: Path) -> str | None:
 
 
 # dies while building, before moving the old folder aside, before moving the new one in, before deleting the old
-@pytest.mark.parametrize("die_at", [0, 1, 2, 3])
-def test_folder_replace_killed_at_each_step_never_leaves_neither(tmp_path, die_at):
+@pytest.mark.parametrize("step", ["build", "aside", "swap", "delete"])
+def test_folder_replace_killed_at_each_step_never_leaves_neither(tmp_path, step):
     out = tmp_path / "dataset"
     with replace_dir(out) as tmp:
         (tmp / "value.txt").write_text("old")
-    child = subprocess.run([sys.executable, "-c", CRASHING_CHILD, str(out), str(die_at)], cwd=ROOT,
+    child = subprocess.run([sys.executable, "-c", CRASHING_CHILD, str(out), step], cwd=ROOT,
                            env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True)
     assert child.returncode == 9, child.stderr
     left = sorted(p.name for p in tmp_path.iterdir())
     assert out.exists() or (tmp_path / "dataset.old").exists(), left
     recover_dir(out)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dataset"], left
-    assert _folder_value(out) == ("old" if die_at < 3 else "new")
+    assert _folder_value(out) == ("new" if step == "delete" else "old")
     with replace_dir(out) as tmp:   # the next write works as usual
         (tmp / "value.txt").write_text("next")
     assert _folder_value(out) == "next" and sorted(p.name for p in tmp_path.iterdir()) == ["dataset"]
@@ -69,6 +70,19 @@ def test_folder_replace_failure_keeps_old(tmp_path):
             (tmp / "value.txt").write_text("half")
             raise RuntimeError("crash")
     assert _folder_value(out) == "old" and [p.name for p in tmp_path.iterdir()] == ["split"]
+
+
+def test_a_killed_file_write_leaves_the_old_content_and_its_temp_is_removed_by_the_next(tmp_path):
+    path = tmp_path / "goal.png"
+    write_file(path, b"old")
+    code = ("import os, sys; from gift_core.atomic import write_file\n"
+            "def die(tmp):\n    tmp.write_bytes(b'half'); os._exit(9)\n"
+            "write_file(sys.argv[1], die)")
+    child = subprocess.run([sys.executable, "-c", code, str(path)], cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert child.returncode == 9
+    assert path.read_bytes() == b"old" and len(list(tmp_path.iterdir())) == 2   # the old file and a dead temp
+    write_file(path, b"new")
+    assert path.read_bytes() == b"new" and [p.name for p in tmp_path.iterdir()] == ["goal.png"]
 
 
 def test_file_write_failure_leaves_old_content(tmp_path):
