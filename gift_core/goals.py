@@ -2,9 +2,10 @@
 
 An entry is `<cache>/<key[:2]>/<key>.png` plus a JSON sidecar `<key>.json`. The key hashes the observation
 bytes, the instruction, the source name, the seed and the source's identity (editor base id and revision,
-LoRA file hash, steps, alpha, inject_frac, ..., and a digest of the code and library versions that make the goal). Writes go to a temp file renamed into place, PNG first and sidecar last,
-under an exclusive lock per key, so a present sidecar means a complete entry and two concurrent generators
-never interleave one entry's files.
+LoRA file hash, steps, alpha, inject_frac, ..., and a digest of the code and library versions that make the
+goal). Writes go through gift_core.atomic.write_file, PNG first and sidecar last, under an exclusive lock
+per key, so a present sidecar means a complete entry and two concurrent generators never interleave one
+entry's files.
 """
 
 from __future__ import annotations

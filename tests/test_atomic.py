@@ -78,7 +78,8 @@ def test_a_killed_file_write_leaves_the_old_content_and_its_temp_is_removed_by_t
     code = ("import os, sys; from gift_core.atomic import write_file\n"
             "def die(tmp):\n    tmp.write_bytes(b'half'); os._exit(9)\n"
             "write_file(sys.argv[1], die)")
-    child = subprocess.run([sys.executable, "-c", code, str(path)], cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    child = subprocess.run([sys.executable, "-c", code, str(path)], cwd=ROOT,
+                           env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert child.returncode == 9
     assert path.read_bytes() == b"old" and len(list(tmp_path.iterdir())) == 2   # the old file and a dead temp
     write_file(path, b"new")

@@ -68,7 +68,7 @@ def test_lora_targets_and_gaussian_init():
 
 def test_lora_round_trip_through_stock_diffusers(base_dir, tmp_path):
     metrics = train_editor_lora(synthetic_triples(8), base_dir, tmp_path / "lora", tiny_params())
-    assert metrics["optimizer_steps"] == 1 and metrics["trainable_params"] > 0  # 2 micro-batches of 4, effective batch 8
+    assert metrics["optimizer_steps"] == 1 and metrics["trainable_params"] > 0  # 2 micro-batches of 4 make batch 8
     saved = load_file(tmp_path / "lora" / LORA_WEIGHT_NAME)
     assert saved and all(k.startswith("transformer.") for k in saved)
 

@@ -191,7 +191,8 @@ from editor_helpers import scene, tiny_params
 from gift_core.editor.sources import SourceContext, build_source
 from gift_core.goals import generate_goals
 from gift_core.sim.base import EpisodeSpec
-episodes = [(EpisodeSpec("tabletop", "pick", "visual_matching", i), scene(5 + 7 * i, 10, "red"), "pick") for i in range(3)]
+episodes = [(EpisodeSpec("tabletop", "pick", "visual_matching", i), scene(5 + 7 * i, 10, "red"), "pick")
+            for i in range(3)]
 gt = [scene(60, 90, "red")] * 3
 print(json.dumps(generate_goals(episodes, build_source("gt", SourceContext(editor=tiny_params())), 42, {cache!r},
                                 progress=False, gt_goals=gt)[1]))
