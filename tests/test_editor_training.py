@@ -86,6 +86,17 @@ def test_lora_round_trip_through_stock_diffusers(base_dir, tmp_path):
     torch.testing.assert_close(_velocity(ours.transformer), _velocity(pipe.transformer))
 
 
+def test_lora_training_is_deterministic_given_its_seed(base_dir, tmp_path):
+    """Two runs with one seed give the same weights (the LoRA init is seeded, not the global generator's state)."""
+    torch.manual_seed(1)
+    train_editor_lora(synthetic_triples(4), base_dir, tmp_path / "a", tiny_params())
+    torch.manual_seed(2)
+    train_editor_lora(synthetic_triples(4), base_dir, tmp_path / "b", tiny_params())
+    a, b = load_file(tmp_path / "a" / LORA_WEIGHT_NAME), load_file(tmp_path / "b" / LORA_WEIGHT_NAME)
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+
+
 def test_paper_scale_path_bf16_and_checkpointing(base_dir, tmp_path):
     """The same code with the paper-scale switches: bf16 load, gradient checkpointing, goal generation."""
     params = tiny_params(dtype="bfloat16", gradient_checkpointing=True)

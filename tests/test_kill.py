@@ -46,27 +46,33 @@ KILL_POINTS = [
 
 
 def test_sigkill_at_several_points_then_repro_matches_an_uninterrupted_run(smoke, tmp_path):
+    """Each `dvc repro` is killed at the first kill point not yet tried that it reaches (whatever DVC's stage
+    order), until every point was tried or a repro ran to the end."""
     repo = tmp_path / "repo"
     env = {**make_smoke_repo(repo), "PREFECT_API_URL": smoke["api_url"], "PYTHONUNBUFFERED": "1"}  # log lines at once
-    started, report = time.perf_counter(), []
-    for name, inside, delay in KILL_POINTS:
+    started, report, remaining = time.perf_counter(), [], list(KILL_POINTS)
+    while remaining:
         log = tmp_path / f"repro-{len(report)}.log"
         before = sidecars(repo, "ours-42")
         process = spawn_group(["dvc", "repro"], repo, env, log)
-        deadline = time.time() + 900
-        while process.poll() is None and not inside(repo, log, before) and time.time() < deadline:
+        deadline, reached = time.time() + 900, None
+        while process.poll() is None and reached is None and time.time() < deadline:
+            reached = next((point for point in remaining if point[1](repo, log, before)), None)
             time.sleep(0.05)
-        if process.poll() is not None:
-            report.append({"point": name, "killed": False, "left": leftovers(repo)})
-            continue
+        if reached is None:   # this repro ran to its end (or hung: then it is stopped and the final repro says why)
+            kill_group(process)
+            break
+        name, _, delay = reached
         time.sleep(delay)
         kill_group(process)
-        report.append({"point": name, "killed": True, "left": leftovers(repo)})
+        remaining.remove(reached)
+        report.append({"point": name, "left": leftovers(repo)})
     final = run(["dvc", "repro"], repo, env, timeout=1200)
     seconds = time.perf_counter() - started
-    print(json.dumps({"seconds": round(seconds, 1), "kills": report}, indent=1))
-    (tmp_path / "kill-report.json").write_text(json.dumps({"seconds": seconds, "kills": report}, indent=1))
-    assert sum(k["killed"] for k in report) >= 3, report
+    summary = {"seconds": round(seconds, 1), "kills": report, "not_reached": [p[0] for p in remaining]}
+    print(json.dumps(summary, indent=1))
+    (tmp_path / "kill-report.json").write_text(json.dumps(summary, indent=1))
+    assert len(report) >= 3, report
     assert "Running stage" not in run(["dvc", "repro"], repo, env).stdout, final.stdout   # and it is all done
     assert leftovers(repo) == [], leftovers(repo)
     assert stage_metrics(repo) == smoke["metrics"]

@@ -54,6 +54,7 @@ def train_editor_lora(triples: Triples, base: str | Path, out_dir: str | Path, p
     for model in (pipe.vae, pipe.text_encoder, pipe.text_encoder_2, pipe.transformer):
         model.requires_grad_(False)
     transformer = pipe.transformer
+    torch.manual_seed(seed)   # peft draws the gaussian LoRA init from the global generator
     transformer.add_adapter(lora_config(p.rank, p.alpha, p.init))
     cast_training_params(transformer, dtype=torch.float32)  # LoRA weights train in fp32 under a bf16 base
     if params.gradient_checkpointing:

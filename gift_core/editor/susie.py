@@ -48,6 +48,7 @@ def train_susie(triples: Triples, base: str | Path, out_dir: str | Path, params:
     s, r = params.susie, params.resolution
     flux = FluxFillPipeline.from_pretrained(str(base))
     vae, text_encoder, tokenizer = flux.vae.eval(), flux.text_encoder.eval(), flux.tokenizer
+    torch.manual_seed(seed)   # the UNet's initial weights come from the global generator
     unet = tiny_unet(vae.config.latent_channels, text_encoder.config.hidden_size, r // flux.vae_scale_factor)
     scheduler = DDPMScheduler(**SCHEDULE)
     with torch.no_grad():
