@@ -1,4 +1,8 @@
 import os
+import sys
+import time
+
+import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
@@ -7,17 +11,11 @@ os.environ["TRANSFORMERS_OFFLINE"] = "1"
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 os.environ.setdefault("MLFLOW_ALLOW_FILE_STORE", "true")
 
-import time  # noqa: E402
-
-import pytest  # noqa: E402
-
 
 @pytest.fixture(scope="session")
 def smoke(tmp_path_factory):
     """The smoke pipeline run once per session (`python -m tasks.cli pipeline` in a fresh smoke repo, with a
     Prefect server); shared by test_pipeline.py and test_kill.py."""
-    import sys
-
     from smoke_repo import make_smoke_repo, run, stage_metrics
     from tasks.prefect_server import free_port, start_server, wait_for_server
 
