@@ -1,10 +1,11 @@
 """Content-addressed goal cache and the goal stage's body.
 
 An entry is `<cache>/<key[:2]>/<key>.png` plus a JSON sidecar `<key>.json`. The key hashes the observation
-bytes, the instruction, the source name, the seed and the source's identity (editor base id, LoRA file hash,
-steps, alpha, inject_frac, ...). Writes go to a temp file renamed into place, PNG first and sidecar last,
-under an exclusive lock per key, so a present sidecar means a complete entry and two concurrent generators
-never interleave one entry's files.
+bytes, the instruction, the source name, the seed and the source's identity (editor base id and revision,
+LoRA file hash, steps, alpha, inject_frac, ..., and a digest of the code and library versions that make the
+goal). Writes go through gift_core.atomic.write_file, PNG first and sidecar last, under an exclusive lock
+per key, so a present sidecar means a complete entry and two concurrent generators never interleave one
+entry's files.
 """
 
 from __future__ import annotations
@@ -13,8 +14,7 @@ import fcntl
 import hashlib
 import io
 import json
-import os
-import tempfile
+import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,13 +24,14 @@ import numpy as np
 from PIL import Image
 from tqdm.auto import tqdm
 
+from gift_core.atomic import write_file
 from gift_core.sim.base import EpisodeSpec
 from gift_core.sim.rollout import first_observations
 
 if TYPE_CHECKING:
     from gift_core.editor.sources import GoalSource
 
-KEY_VERSION = 1
+KEY_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -57,19 +58,6 @@ def cache_key(observation: np.ndarray, instruction: str, source: str, seed: int,
 def item_seed(key: str) -> int:
     """Per-goal noise seed, a function of the key (which already hashes the run seed)."""
     return int(key[:8], 16)
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    handle, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as out:
-            out.write(data)
-            out.flush()
-            os.fsync(out.fileno())
-        os.replace(temp, path)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise
 
 
 class GoalCache:
@@ -107,9 +95,9 @@ class GoalCache:
             buffer = io.BytesIO()
             Image.fromarray(image).save(buffer, format="PNG")
             data = buffer.getvalue()
-            _write_atomic(png, data)
+            write_file(png, data)
             meta = {**meta, "key": key, "png_sha256": hashlib.sha256(data).hexdigest(), "shape": list(image.shape)}
-            _write_atomic(sidecar, json.dumps(meta, indent=1, sort_keys=True).encode())
+            write_file(sidecar, json.dumps(meta, indent=1, sort_keys=True).encode())
         return True
 
     def meta(self, key: str) -> dict:
@@ -137,7 +125,9 @@ def generate_goals(episodes: list[tuple], source: "GoalSource", seed: int, cache
                    progress: bool = True, gt_goals: list[np.ndarray] | None = None) -> tuple[dict[str, str], dict]:
     """Fill the cache for every (spec, observation, instruction) episode; returns (spec.key -> cache key, stats).
 
-    Hits are skipped, misses generated in batches of source.batch_size.
+    Hits are skipped, misses generated in batches of source.batch_size. The first two misses are generated
+    alone and the second (warm) one is timed: that batch-1 latency, model loading excluded, is stored as
+    `seconds_per_goal` in the sidecar of every entry this call writes.
     """
     cache = GoalCache(cache_dir)
     identity = source.identity()
@@ -151,22 +141,36 @@ def generate_goals(episodes: list[tuple], source: "GoalSource", seed: int, cache
         else:
             misses.append(GoalRequest(spec, observation, instruction, item_seed(key),
                                       None if gt_goals is None else gt_goals[i]))
+    singles, latency = [], None
+    for request in misses[:2]:
+        started = time.perf_counter()
+        singles.append(source.generate([request])[0])
+        latency = time.perf_counter() - started
+    batches = [(misses[:2], singles)] + [(misses[s : s + source.batch_size], None)
+                                         for s in range(2, len(misses), source.batch_size)]
     written = 0
-    for start in range(0, len(misses), source.batch_size):
-        batch = misses[start : start + source.batch_size]
-        for request, goal in zip(batch, source.generate(batch)):
-            key = index[request.spec.key]
-            written += cache.put(key, goal, {"spec": request.spec.key, "instruction": request.instruction,
-                                             "source": source.name, "seed": seed, "identity": identity})
+    for batch, goals in batches:
+        for request, goal in zip(batch, source.generate(batch) if goals is None else goals):
+            written += cache.put(index[request.spec.key], goal, {
+                "spec": request.spec.key, "instruction": request.instruction, "source": source.name, "seed": seed,
+                "identity": identity, "seconds_per_goal": latency})
             bar.update()
     bar.close()
     return index, {"episodes": len(episodes), "hits": len(episodes) - len(misses), "generated": written}
 
 
+def seconds_per_goal(keys, cache_dir: str | Path) -> float | None:
+    """Mean batch-1 generation latency stored with the entries (the same whether they were generated or hit)."""
+    cache = GoalCache(cache_dir)
+    values = [cache.meta(key).get("seconds_per_goal") for key in keys]
+    values = [v for v in values if v is not None]
+    return float(np.mean(values)) if values else None
+
+
 def save_goal_index(index: dict[str, str], path: str | Path) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    _write_atomic(path, json.dumps(index, indent=1, sort_keys=True).encode())
+    write_file(path, json.dumps(index, indent=1, sort_keys=True).encode())
 
 
 def load_goals(index_path: str | Path, cache_dir: str | Path) -> dict[str, np.ndarray]:

@@ -18,6 +18,7 @@ import matplotlib
 import numpy as np
 
 from gift_core import stats
+from gift_core.atomic import write_file
 from gift_core.stats import Interval
 
 matplotlib.use("Agg")
@@ -356,9 +357,8 @@ def bar_chart(table: Table, path: Path) -> Path | None:
     handles = [plt.Rectangle((0, 0), 1, 1, color=colours[s]) for s in series]
     fig.legend(handles, series, loc="outside lower center", ncol=min(len(series), 4), fontsize=8, frameon=False)
     fig.suptitle(_wrap(table.title, int(13 * fig_width)), fontsize=10)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    fig.savefig(path.with_suffix(".svg"), bbox_inches="tight")
+    write_file(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png", bbox_inches="tight"))
+    write_file(path.with_suffix(".svg"), lambda tmp: fig.savefig(tmp, format="svg", bbox_inches="tight"))
     plt.close(fig)
     return path
 

@@ -9,6 +9,7 @@ import mlflow
 from prefect import task
 
 from gift_core import paths, report
+from gift_core.atomic import write_file
 from gift_core.config import Params
 from tasks.tracking import stage_run
 
@@ -57,12 +58,12 @@ def report_stage(params: Params) -> dict:
                  "every policy; intervals are 95% (Wilson per task, paired bootstrap over seeds for averages "
                  "and differences).\n\n")
         for table in tables:
-            (TABLES / f"{table.name}.md").write_text(table.markdown())
+            write_file(TABLES / f"{table.name}.md", table.markdown())
             figure = report.bar_chart(table, FIGURES / f"{table.name}.png")
             if figure:
                 mlflow.log_artifact(str(figure), "figures")
                 mlflow.log_artifact(str(figure.with_suffix(".svg")), "figures")
         summary = TABLES / "README.md"
-        summary.write_text(intro + "\n".join(t.markdown() for t in tables))
+        write_file(summary, intro + "\n".join(t.markdown() for t in tables))
         mlflow.log_artifacts(str(TABLES), "tables")
         return {"tables": [t.name for t in tables]}

@@ -68,7 +68,7 @@ def test_lora_targets_and_gaussian_init():
 
 def test_lora_round_trip_through_stock_diffusers(base_dir, tmp_path):
     metrics = train_editor_lora(synthetic_triples(8), base_dir, tmp_path / "lora", tiny_params())
-    assert metrics["optimizer_steps"] == 1 and metrics["trainable_params"] > 0  # 2 micro-batches, grad_accum 2
+    assert metrics["optimizer_steps"] == 1 and metrics["trainable_params"] > 0  # 2 micro-batches of 4 make batch 8
     saved = load_file(tmp_path / "lora" / LORA_WEIGHT_NAME)
     assert saved and all(k.startswith("transformer.") for k in saved)
 
@@ -84,6 +84,17 @@ def test_lora_round_trip_through_stock_diffusers(base_dir, tmp_path):
     assert not torch.allclose(_velocity(pipe.transformer), plain)
     ours = load_pipeline(base_dir, lora_dir=tmp_path / "lora")
     torch.testing.assert_close(_velocity(ours.transformer), _velocity(pipe.transformer))
+
+
+def test_lora_training_is_deterministic_given_its_seed(base_dir, tmp_path):
+    """Two runs with one seed give the same weights (the LoRA init is seeded, not the global generator's state)."""
+    torch.manual_seed(1)
+    train_editor_lora(synthetic_triples(4), base_dir, tmp_path / "a", tiny_params())
+    torch.manual_seed(2)
+    train_editor_lora(synthetic_triples(4), base_dir, tmp_path / "b", tiny_params())
+    a, b = load_file(tmp_path / "a" / LORA_WEIGHT_NAME), load_file(tmp_path / "b" / LORA_WEIGHT_NAME)
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
 
 
 def test_paper_scale_path_bf16_and_checkpointing(base_dir, tmp_path):

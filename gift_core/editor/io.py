@@ -1,33 +1,39 @@
-"""Atomic folder writes and content hashes shared by the editor's training and the goal cache."""
+"""Content hashes shared by the editor's training and the goal cache."""
 
 from __future__ import annotations
 
+import functools
 import hashlib
-import os
-import shutil
-from contextlib import contextmanager
+from importlib import metadata
 from pathlib import Path
 
+PACKAGE_ROOT = Path(__file__).resolve().parent.parent   # gift_core/
 
-@contextmanager
-def atomic_dir(out_dir: Path):
-    """Yield a sibling temp folder; on success it replaces out_dir in one rename (a failure leaves out_dir as it was)."""
-    out_dir = Path(out_dir)
-    partial = out_dir.with_name(f"{out_dir.name}.partial-{os.getpid()}")
-    shutil.rmtree(partial, ignore_errors=True)
-    partial.mkdir(parents=True)
-    try:
-        yield partial
-    except BaseException:
-        shutil.rmtree(partial, ignore_errors=True)
-        raise
-    if out_dir.exists():
-        old = out_dir.with_name(f"{out_dir.name}.old-{os.getpid()}")
-        out_dir.rename(old)
-        partial.rename(out_dir)
-        shutil.rmtree(old)
-    else:
-        partial.rename(out_dir)
+
+@functools.cache
+def code_digest(*parts: str, root: Path = PACKAGE_ROOT) -> str:
+    """sha256 of the .py files under root/<part> (a file or a folder) by relative path; read once per process."""
+    digest = hashlib.sha256()
+    for part in parts:
+        target = Path(root) / part
+        files = sorted(target.rglob("*.py")) if target.is_dir() else [target]
+        if not files or not all(f.is_file() for f in files):
+            raise FileNotFoundError(f"no source files at {target}")
+        for path in files:
+            digest.update(str(path.relative_to(root)).encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def versions(*distributions: str) -> dict[str, str | None]:
+    """Installed version of each distribution (None where it is not installed)."""
+    found = {}
+    for name in distributions:
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            found[name] = None
+    return found
 
 
 def file_sha256(path: Path) -> str:

@@ -8,6 +8,7 @@ proj_mlp and proj_out. Text encoders and VAE stay frozen. Saved in diffusers' Lo
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -19,9 +20,9 @@ from peft import LoraConfig
 from peft.utils import get_peft_model_state_dict
 from tqdm.auto import tqdm
 
+from gift_core.atomic import replace_dir
 from gift_core.config import EditorParams
 from gift_core.editor.data import Triples
-from gift_core.editor.io import atomic_dir
 from gift_core.editor.pipeline import LORA_WEIGHT_NAME, load_pipeline
 from gift_core.editor.training import batches, encode_fill_examples, flow_matching_loss
 
@@ -53,6 +54,7 @@ def train_editor_lora(triples: Triples, base: str | Path, out_dir: str | Path, p
     for model in (pipe.vae, pipe.text_encoder, pipe.text_encoder_2, pipe.transformer):
         model.requires_grad_(False)
     transformer = pipe.transformer
+    torch.manual_seed(seed)   # peft draws the gaussian LoRA init from the global generator
     transformer.add_adapter(lora_config(p.rank, p.alpha, p.init))
     cast_training_params(transformer, dtype=torch.float32)  # LoRA weights train in fp32 under a bf16 base
     if params.gradient_checkpointing:
@@ -62,6 +64,7 @@ def train_editor_lora(triples: Triples, base: str | Path, out_dir: str | Path, p
     optimizer = torch.optim.AdamW(trainable, lr=p.lr)
     generator = torch.Generator().manual_seed(seed)
     transformer.train()
+    accumulation = p.accumulation(int(os.environ.get("WORLD_SIZE", "1")))   # WORLD_SIZE: set by accelerate launch
     epoch_losses, updates = [], 0
     for epoch in tqdm(range(p.epochs), desc="editor LoRA", leave=False):
         losses = []
@@ -69,16 +72,16 @@ def train_editor_lora(triples: Triples, base: str | Path, out_dir: str | Path, p
         for i, index in enumerate(micro_batches):
             loss = flow_matching_loss(transformer, examples, index, generator, params.guidance_scale,
                                       p.text_dropout, p.image_dropout)
-            (loss / p.grad_accum).backward()
+            (loss / accumulation).backward()
             losses.append(loss.item())
-            if (i + 1) % p.grad_accum == 0 or i + 1 == len(micro_batches):
+            if (i + 1) % accumulation == 0 or i + 1 == len(micro_batches):
                 torch.nn.utils.clip_grad_norm_(trainable, 1.0)
                 optimizer.step()
                 optimizer.zero_grad()
                 updates += 1
         epoch_losses.append(float(np.mean(losses)))
     transformer.eval()
-    with atomic_dir(Path(out_dir)) as partial:
+    with replace_dir(Path(out_dir)) as partial:
         save_lora(transformer, partial)
     return {"lora_loss_first_epoch": epoch_losses[0], "lora_loss": epoch_losses[-1], "optimizer_steps": updates,
             "trainable_params": sum(q.numel() for q in trainable), "n_triples": len(triples),

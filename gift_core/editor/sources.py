@@ -6,6 +6,8 @@
 - degraded: a deliberately corrupted goal, per goals.degraded: `blur_noise` blurs and noises the GT goal;
             `other_task` is the GT goal of the same seed and setting in a different task family;
 - gt:       the last frame of the expert demo from the same initial state.
+
+The editors (diffusers) are imported where a source is built, so naming the sources (config validation) is cheap.
 """
 
 from __future__ import annotations
@@ -20,15 +22,18 @@ import numpy as np
 from PIL import Image, ImageFilter
 
 from gift_core.config import EditorParams
-from gift_core.editor.io import file_sha256, folder_sha256
-from gift_core.editor.pipeline import LORA_WEIGHT_NAME, GoalEditor, load_pipeline
-from gift_core.editor.susie import SusieEditor
+from gift_core.editor.io import code_digest, file_sha256, folder_sha256, versions
 from gift_core.goals import GoalRequest
 from gift_core.sim.registry import get_benchmark
 from gift_core.sim.rollout import run_expert
 
 BLUR_RADIUS_FRACTION = 1 / 32   # Gaussian blur radius, as a fraction of the image side
 NOISE_STD = 40.0                # additive Gaussian noise on uint8 values
+
+# What code (gift_core/<part>) and which libraries produce each kind of goal: part of every cache key.
+EDITOR_CODE = (("editor",), ("diffusers", "peft", "torch", "transformers"))
+SIM_CODE = (("sim",), ("mujoco", "metaworld"))
+DEGRADED_CODE = (("sim", "editor/sources.py"), ("mujoco", "metaworld", "numpy", "pillow"))
 
 
 @dataclass(frozen=True)
@@ -74,25 +79,49 @@ def build_source(name: str, context: SourceContext) -> GoalSource:
     return source
 
 
-def model_id(base: str | Path) -> str:
-    """A hub id as is; a local folder by its content hash."""
-    return f"sha256:{folder_sha256(Path(base))}" if Path(base).is_dir() else str(base)
+def hub_revision(repo_id: str, cache_dir: str | Path | None = None) -> str | None:
+    """The commit of repo_id's snapshot in the local Hugging Face cache (what from_pretrained loads), if any."""
+    from huggingface_hub import snapshot_download
+    from huggingface_hub.errors import LocalEntryNotFoundError
+
+    try:
+        return Path(snapshot_download(repo_id, local_files_only=True, cache_dir=cache_dir)).name
+    except LocalEntryNotFoundError:
+        return None
 
 
-def _identity(base=None, lora=None, steps=None, alpha=None, inject_frac=None, **extra) -> dict:
-    return {"base": base, "lora": lora, "steps": steps, "alpha": alpha, "inject_frac": inject_frac, **extra}
+def model_id(base: str | Path, cache_dir: str | Path | None = None) -> str:
+    """A local folder by its content hash; a hub id with the revision of its cached snapshot."""
+    if Path(base).is_dir():
+        return f"sha256:{folder_sha256(Path(base))}"
+    return f"{base}@{hub_revision(str(base), cache_dir) or 'unresolved'}"
+
+
+def _identity(code: tuple, base=None, lora=None, steps=None, alpha=None, inject_frac=None, **extra) -> dict:
+    parts, libraries = code
+    return {"base": base, "lora": lora, "steps": steps, "alpha": alpha, "inject_frac": inject_frac,
+            "code": code_digest(*parts), "libraries": versions(*libraries), **extra}
+
+
+def editor_identity(context: SourceContext, steps: int) -> dict:
+    from gift_core.editor.pipeline import LORA_WEIGHT_NAME
+
+    p = context.editor
+    return _identity(EDITOR_CODE, model_id(context.base), file_sha256(Path(context.lora_dir) / LORA_WEIGHT_NAME),
+                     steps, p.alpha, p.inject_frac, resolution=p.resolution, guidance_scale=p.guidance_scale,
+                     dtype=p.dtype)
 
 
 class EditorSource(GoalSource):
     def __init__(self, context: SourceContext, steps: int):
+        from gift_core.editor.pipeline import GoalEditor, load_pipeline
+
         p = context.editor
         if context.lora_dir is None:
             raise ValueError("the editor sources need a trained LoRA folder (context.lora_dir)")
         pipe = load_pipeline(context.base, p.dtype, context.lora_dir, p.cpu_offload, context.device)
         self.editor = GoalEditor(pipe, p.resolution, steps, p.alpha, p.inject_frac, p.guidance_scale)
-        self._identity = _identity(
-            model_id(context.base), file_sha256(Path(context.lora_dir) / LORA_WEIGHT_NAME), steps, p.alpha,
-            p.inject_frac, resolution=p.resolution, guidance_scale=p.guidance_scale, dtype=p.dtype)
+        self._identity = editor_identity(context, steps)   # after loading: a hub base's revision is now cached
 
     def identity(self) -> dict:
         return self._identity
@@ -115,12 +144,14 @@ def turbo(context: SourceContext) -> GoalSource:
 @register("susie")
 class SusieSource(GoalSource):
     def __init__(self, context: SourceContext):
+        from gift_core.editor.susie import SusieEditor
+
         p = context.editor
         if context.susie_dir is None:
             raise ValueError("the susie source needs a trained editor folder (context.susie_dir)")
         self.editor = SusieEditor(context.susie_dir, p.resolution, p.steps, p.susie.guidance_scale,
                                   p.susie.image_guidance_scale)
-        self._identity = _identity(model_id(context.susie_dir), None, p.steps, resolution=p.resolution,
+        self._identity = _identity(EDITOR_CODE, model_id(context.susie_dir), None, p.steps, resolution=p.resolution,
                                    guidance_scale=p.susie.guidance_scale,
                                    image_guidance_scale=p.susie.image_guidance_scale)
 
@@ -144,7 +175,7 @@ class GTSource(GoalSource):
         pass
 
     def identity(self) -> dict:
-        return _identity()
+        return _identity(SIM_CODE)
 
     def generate(self, requests: list[GoalRequest]) -> list[np.ndarray]:
         return [gt_goal(r) for r in requests]
@@ -167,17 +198,18 @@ def other_task_goal(request: GoalRequest) -> np.ndarray:
     return run_expert(dataclasses.replace(spec, task=task), image_size=request.observation.shape[0]).goal_image
 
 
+DEGRADED_MODES = ("blur_noise", "other_task")
+
+
 @register("degraded")
 class DegradedSource(GoalSource):
-    MODES = ("blur_noise", "other_task")
-
     def __init__(self, context: SourceContext):
-        if context.degraded not in self.MODES:
-            raise ValueError(f"unknown degraded mode {context.degraded!r}; valid: {list(self.MODES)}")
+        if context.degraded not in DEGRADED_MODES:
+            raise ValueError(f"unknown degraded mode {context.degraded!r}; valid: {list(DEGRADED_MODES)}")
         self.mode = context.degraded
 
     def identity(self) -> dict:
-        return _identity(mode=self.mode, blur=BLUR_RADIUS_FRACTION, noise=NOISE_STD)
+        return _identity(DEGRADED_CODE, mode=self.mode, blur=BLUR_RADIUS_FRACTION, noise=NOISE_STD)
 
     def generate(self, requests: list[GoalRequest]) -> list[np.ndarray]:
         if self.mode == "other_task":

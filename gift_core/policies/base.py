@@ -17,7 +17,6 @@ import copy
 import dataclasses
 import json
 import math
-import os
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +27,7 @@ import torch
 from safetensors.torch import load_model, save_model
 from torch import nn
 
+from gift_core.atomic import write_file
 from gift_core.encoders import FEATURE_SHAPE, TEXT_DIM, encode_images, encode_texts, image_encoder, text_encoder
 from gift_core.injection import GoalInjector
 
@@ -76,13 +76,6 @@ def initial_noise(shape: tuple[int, ...], generator: torch.Generator | list[torc
     if isinstance(generator, list):
         return torch.stack([torch.randn(shape[1:], generator=g) for g in generator])
     return torch.randn(shape, generator=generator)
-
-
-def atomic_write(path: Path, write) -> None:
-    """Write a file through `write(tmp_path)` then rename it into place."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    write(tmp)
-    os.replace(tmp, path)
 
 
 class MiniVLA(nn.Module):
@@ -268,8 +261,8 @@ class MiniVLA(nn.Module):
         """model.safetensors and config.json (with the registered `type`), each written atomically."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
-        atomic_write(directory / WEIGHTS_NAME, lambda tmp: save_model(self, str(tmp)))
-        atomic_write(directory / CONFIG_NAME, lambda tmp: tmp.write_text(json.dumps(self.config.to_dict(), indent=2)))
+        write_file(directory / WEIGHTS_NAME, lambda tmp: save_model(self, str(tmp)))
+        write_file(directory / CONFIG_NAME, json.dumps(self.config.to_dict(), indent=2))
         return directory
 
     @classmethod
