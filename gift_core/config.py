@@ -26,7 +26,8 @@ REGISTRIES = {
     "goal source": ("gift_core.editor.sources", "SOURCES"),
     "degraded mode": ("gift_core.editor.sources", "DEGRADED_MODES"),
     "injection": ("gift_core.injection", "INJECTIONS"),
-    "backbone": ("gift_core.policies", "POLICIES"),
+    "backbone": ("gift_core.policies", "BACKBONES"),
+    "mini family": ("gift_core.policies", "MINI_FAMILIES"),
 }
 
 
@@ -266,7 +267,7 @@ class Params(Section):
         for backbone, init in self.backbone_init.items():
             if backbone not in self.backbones:
                 raise ValueError(f"backbone_init: {backbone!r} is not in backbones {self.backbones}")
-            if backbone.startswith("mini-") and init != "scratch":
+            if backbone in registered_names("mini family") and init != "scratch":
                 raise ValueError(f"backbone_init.{backbone}: the mini families start from scratch, got {init!r}")
         if self.editor.turbo_steps > self.editor.steps:
             raise ValueError("editor.turbo_steps: must not exceed editor.steps")

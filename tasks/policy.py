@@ -10,8 +10,7 @@ from gift_core.atomic import write_file
 from gift_core.config import Params, benchmark_spec
 from gift_core.features import load_features
 from gift_core.data.split import read_manifest
-from gift_core.policies import load_policy
-from gift_core.policies.lerobot_family import LEROBOT_BACKBONES
+from gift_core.policies import LEROBOT_BACKBONES, load_policy
 from tasks.features import train_episodes
 from tasks.tracking import stage_run, write_metrics
 

@@ -113,11 +113,11 @@ def test_every_name_is_checked_against_its_registry(overlay, key):
 def test_vocabularies_are_the_registries():
     from gift_core.editor.sources import SOURCES
     from gift_core.injection import INJECTIONS
-    from gift_core.policies import POLICIES
+    from gift_core.policies import BACKBONES
     from gift_core.sim.base import SETTINGS
     from gift_core.config import registered_names
 
-    assert registered_names("backbone") is POLICIES and registered_names("goal source") is SOURCES
+    assert registered_names("backbone") is BACKBONES and registered_names("goal source") is SOURCES
     assert registered_names("injection") is INJECTIONS and registered_names("setting") is SETTINGS
 
 

@@ -20,10 +20,9 @@ import torch
 from torch import nn
 
 from gift_core.data.format import IMAGE_KEY, STATE_KEY, WRIST_KEY
+from gift_core.policies import LEROBOT_BACKBONES
 from gift_core.policies.contract import PolicyContract
 
-# backbone name -> lerobot policy type of its base policy
-LEROBOT_BACKBONES = {"smolvla": "smolvla"}
 # the tiny from-scratch build: action chunking as the mini families, on the tiny SmolVLM folder
 SCRATCH_FIELDS = {"chunk_size": 8, "n_action_steps": 4, "num_steps": 10}
 # a from-scratch base learns whole (its VLM is random), as the mini bases do
