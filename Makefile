@@ -52,6 +52,6 @@ serve: setup
 	$(RUN) python -m flows.serve --port $(PREFECT_PORT)
 
 ui: setup
-	$(RUN) mlflow ui --backend-store-uri sqlite:///mlflow/mlflow.db --host 127.0.0.1 --port $(MLFLOW_PORT)
+	$(RUN) python -m tasks.cli ui --port $(MLFLOW_PORT)
 
 .PHONY: help system-deps setup pipeline test test-fast bench serve ui

@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+from pathlib import Path
 from typing import Optional
 
 import typer
@@ -15,6 +16,20 @@ import typer
 from gift_core.config import ConfigError, load_params
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
+
+# the environment every stage runs with: the Makefile exports the same; outside make these are the defaults
+STAGE_ENV = {
+    "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl", "HF_HUB_OFFLINE": "1", "TRANSFORMERS_OFFLINE": "1",
+    "PREFECT_HOME": os.path.join(os.getcwd(), ".prefect"), "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
+    "PREFECT_LOGGING_LEVEL": "WARNING", "MLFLOW_ALLOW_FILE_STORE": "true",
+}
+
+
+@app.callback()
+def stage_environment() -> None:
+    """Fill in STAGE_ENV where the caller has not set it, before any stage imports mujoco or Prefect."""
+    for key, value in STAGE_ENV.items():
+        os.environ.setdefault(key, value)
 
 # stage name -> "module:function". Each function takes (params, **stage options).
 STAGES = {
@@ -99,14 +114,18 @@ def info(params_file: Optional[str] = typer.Option(None, "--params"), profile: O
 
     params = _load(params_file, profile)
     typer.echo(f"gift profile={params.profile} params_hash={params.hash()}")
-    typer.echo(f"python {sys.version.split()[0]}  torch {torch.__version__}  mujoco {mujoco.__version__}  "
-               f"MUJOCO_GL={os.environ.get('MUJOCO_GL', '(unset)')}")
+    typer.echo(f"python {sys.version.split()[0]}  torch {torch.__version__}  mujoco {mujoco.__version__}")
+    typer.echo("stage environment: " + "  ".join(f"{key}={os.environ[key]}" for key in STAGE_ENV))
     typer.echo(f"backbones: {', '.join(params.backbones)}")
     for name, bench in params.benchmarks.items():
         typer.echo(f"benchmark {name}: {len(bench.task_families)} task families x {bench.episodes_per_task} demos, "
                    f"evaluated in {', '.join(params.settings_of(name))}")
     typer.echo(f"evaluated on: {', '.join(params.evaluate.benchmarks)}")
-    typer.echo(f"tracking: {params.tracking.uri}")
+    from tasks.tracking import artifact_root, sqlite_path
+
+    store, root = sqlite_path(params.tracking.uri), artifact_root(params.tracking.uri)
+    typer.echo(f"tracking: {params.tracking.uri} (experiment {params.tracking.experiment!r}"
+               + (f", store {store.resolve()}, artifacts {root} -> {Path(root).resolve()})" if store else ")"))
     typer.echo(f"stages: {', '.join(STAGES)}")
 
 
@@ -116,7 +135,6 @@ def use_profile(name: str, out: str = typer.Option("params.yaml", help="where to
     import yaml
 
     from gift_core.config import deep_merge, profile_path, read_yaml, validate_params
-    from pathlib import Path
 
     merged = deep_merge(read_yaml(Path("params.yaml")), read_yaml(profile_path(name, Path.cwd())))
     validate_params(merged, f"params.yaml + profiles/{name}.yaml")
@@ -161,9 +179,15 @@ def call_process_group(command: list[str]) -> int:
             signal.signal(sig, handler)
 
 
+def stage_children(client, experiment_id: str, run_id: str) -> list:
+    return client.search_runs([experiment_id], f"tags.mlflow.parentRunId = '{run_id}'", max_results=5000)
+
+
 @app.command()
-def timing(params_file: Optional[str] = typer.Option(None, "--params")):
-    """Where the last pipeline run's time went: wall seconds per stage, from its MLflow run tree."""
+def timing(params_file: Optional[str] = typer.Option(None, "--params"),
+           run: Optional[str] = typer.Option(None, "--run", help="the pipeline run's MLflow id (default: the newest "
+                                             "pipeline run with stage runs under it)")):
+    """Where a pipeline run's time went: wall seconds per stage, from its MLflow run tree."""
     from collections import defaultdict
 
     from mlflow.tracking import MlflowClient
@@ -173,25 +197,48 @@ def timing(params_file: Optional[str] = typer.Option(None, "--params")):
     experiment = client.get_experiment_by_name(params.tracking.experiment)
     if experiment is None:
         raise typer.BadParameter(f"no MLflow experiment {params.tracking.experiment!r} yet: run the pipeline")
-    runs = client.search_runs([experiment.experiment_id], "tags.stage = 'pipeline'", max_results=1,
-                              order_by=["attributes.start_time DESC"])
-    if not runs:
-        raise typer.BadParameter("no pipeline run recorded yet")
-    parent = runs[0]
-    children = client.search_runs([experiment.experiment_id], f"tags.mlflow.parentRunId = '{parent.info.run_id}'",
-                                  max_results=5000)
+    if run:
+        parent = client.get_run(run)
+        children = stage_children(client, experiment.experiment_id, run)
+    else:   # a fully cached pipeline (or deployment) run has no stage runs: skip those
+        candidates = client.search_runs([experiment.experiment_id], "tags.stage = 'pipeline'", max_results=200,
+                                        order_by=["attributes.start_time DESC"])
+        found = ((r, stage_children(client, experiment.experiment_id, r.info.run_id)) for r in candidates)
+        parent, children = next(((r, c) for r, c in found if c), (None, []))
+        if parent is None:
+            raise typer.BadParameter("no pipeline run with stage runs recorded yet")
     seconds, counts = defaultdict(float), defaultdict(int)
-    for run in children:
-        if run.info.end_time:
-            seconds[run.data.tags["stage"]] += (run.info.end_time - run.info.start_time) / 1000
-            counts[run.data.tags["stage"]] += 1
-    total = ((parent.info.end_time or max(r.info.end_time or 0 for r in children)) - parent.info.start_time) / 1000
-    typer.echo(f"pipeline run {parent.info.run_id}: {total / 60:.1f} min wall")
+    for child in children:
+        if child.info.end_time:
+            seconds[child.data.tags["stage"]] += (child.info.end_time - child.info.start_time) / 1000
+            counts[child.data.tags["stage"]] += 1
+    end = parent.info.end_time or max([r.info.end_time or 0 for r in children], default=parent.info.start_time)
+    total = max((end - parent.info.start_time) / 1000, 1e-9)
+    typer.echo(f"pipeline run {parent.info.run_id} ({parent.info.run_name}): {total / 60:.1f} min wall")
     typer.echo(f"{'stage':<18}{'runs':>5}{'minutes':>9}{'share':>7}")
     for stage, value in sorted(seconds.items(), key=lambda kv: -kv[1]):
         typer.echo(f"{stage:<18}{counts[stage]:>5}{value / 60:>9.1f}{100 * value / total:>6.0f}%")
     typer.echo(f"{'(outside stages)':<18}{'':>5}{(total - sum(seconds.values())) / 60:>9.1f}"
                f"{100 * (1 - sum(seconds.values()) / total):>6.0f}%  process start-up, DVC hashing")
+
+
+def runs_view_url(base: str, experiment_id: str) -> str:
+    """MLflow 3 opens an experiment in its GenAI view; this is the classic runs table."""
+    return f"{base}/#/experiments/{experiment_id}/runs?workflowType=machine_learning"
+
+
+@app.command()
+def ui(port: int = typer.Option(5000), host: str = typer.Option("127.0.0.1"),
+       params_file: Optional[str] = typer.Option(None, "--params")):
+    """The MLflow UI for browsing (one worker, no job execution), and the link to the runs view."""
+    from tasks.tracking import configure
+
+    params = _load(params_file, None)
+    experiment_id = configure(params)
+    typer.echo(f"MLflow runs view: {runs_view_url(f'http://{host}:{port}', experiment_id)}")
+    os.environ["MLFLOW_SERVER_ENABLE_JOB_EXECUTION"] = "false"
+    os.execvp("mlflow", ["mlflow", "ui", "--backend-store-uri", params.tracking.uri, "--host", host,
+                         "--port", str(port), "--workers", "1"])
 
 
 if __name__ == "__main__":

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import time
 
+import mlflow
+import pandas as pd
 from prefect import flow, task, unmapped
 from prefect.cache_policies import NO_CACHE
 
@@ -60,10 +62,12 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
     name = evaluation_name(backbone, variant, benchmark, source, seed)
     specs = rollouts.eval_specs(benchmark, benchmark_spec(params, benchmark).task_families, settings,
                                 params.evaluate.trials_per_task, params.evaluate.seed_offset)
+    # goal_source: the goals of the table this run belongs to (base and baseline runs read none: uses_goal)
     tags = {"backbone": backbone, "variant": variant, "benchmark": benchmark, "settings": ",".join(settings),
-            "source": source if uses_goal else "none", "goal_seed": str(seed)}
+            "goal_source": source, "uses_goal": str(uses_goal).lower(), "goal_seed": str(seed)}
     with stage_run(params, "evaluate", f"evaluate-{name}", tags=tags,
-                   log_params={"trials_per_task": params.evaluate.trials_per_task}):
+                   log_params={"seed": seed, "trials_per_task": params.evaluate.trials_per_task,
+                               "uses_goal": uses_goal}):
         goals = None
         if uses_goal:
             goals = load_goals(paths.goal_index_path(source, seed), paths.goal_cache_dir() / f"{source}-{seed}")
@@ -79,6 +83,7 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
             "episodes": episode_records(summary["records"]),
         }
         write_metrics(paths.metrics_path("evaluate", name), metrics)
+        mlflow.log_table(pd.DataFrame(metrics["episodes"], columns=EPISODE_FIELDS), artifact_file="episodes.json")
         return {s: m["success_mean"] for s, m in metrics["settings"].items()}
 
 

@@ -2,6 +2,7 @@
 
 The parent run is opened by `gift pipeline` (or a Prefect flow) and handed to the stage processes that
 `dvc repro` starts through $GIFT_MLFLOW_PARENT_RUN. A stage run outside a pipeline is a top-level run.
+Artifacts live beside the sqlite store (mlflow/artifacts), under a path relative to the clone's root.
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sqlite3
 import subprocess
 from contextlib import contextmanager
 from pathlib import Path
@@ -18,6 +20,8 @@ import mlflow
 from gift_core.config import Params
 
 PARENT_ENV = "GIFT_MLFLOW_PARENT_RUN"
+# tags that are also params, so the compare view can plot and group by them
+AXES = ("backbone", "variant", "benchmark", "goal_source")
 
 
 def git_commit() -> str:
@@ -33,12 +37,48 @@ def dvc_lock_hash() -> str:
     return hashlib.sha256(lock.read_bytes()).hexdigest()[:16] if lock.exists() else "none"
 
 
-def configure(params: Params) -> None:
+def sqlite_path(uri: str) -> Path | None:
+    return Path(uri.removeprefix("sqlite:///")) if uri.startswith("sqlite:///") else None
+
+
+def artifact_root(uri: str) -> str | None:
+    """mlflow/artifacts beside a sqlite store; relative if the store's path is (the default)."""
+    db = sqlite_path(uri)
+    return str(db.parent / "artifacts") if db else None
+
+
+def configure(params: Params) -> str:
+    """Point MLflow at the store and the experiment, creating it if needed; returns the experiment id."""
     uri = params.tracking.uri
-    if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
-        Path(uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
+    if sqlite_path(uri):
+        sqlite_path(uri).parent.mkdir(parents=True, exist_ok=True)
     mlflow.set_tracking_uri(uri)
-    mlflow.set_experiment(params.tracking.experiment)
+    experiment = mlflow.get_experiment_by_name(params.tracking.experiment)
+    if experiment is None:
+        experiment_id = create_experiment(uri, params.tracking.experiment)
+    else:
+        experiment_id = experiment.experiment_id
+    mlflow.set_experiment(experiment_id=experiment_id)
+    return experiment_id
+
+
+def create_experiment(uri: str, name: str) -> str:
+    """Create the experiment with its artifact root under mlflow/artifacts, stored relative to the clone.
+
+    MLflow makes every local artifact location absolute when it creates an experiment, so a moved clone
+    would look for its artifacts at the old path. Runs inherit the experiment's location as stored, and
+    MLflow reads a relative run artifact URI against the working directory (the clone's root: stages,
+    `make ui`), so the experiment's row is set back to the relative path once, right after creation."""
+    root = artifact_root(uri)
+    try:
+        experiment_id = mlflow.create_experiment(name, artifact_location=root)
+    except mlflow.exceptions.MlflowException:   # created meanwhile by another process
+        return mlflow.get_experiment_by_name(name).experiment_id
+    if root and not Path(root).is_absolute():
+        with sqlite3.connect(sqlite_path(uri)) as db:
+            db.execute("UPDATE experiments SET artifact_location = ? WHERE experiment_id = ?",
+                       (root, int(experiment_id)))
+    return experiment_id
 
 
 def _flatten(prefix: str, value, out: dict) -> dict:
@@ -59,10 +99,10 @@ def stage_run(params: Params, stage: str, run_name: str, tags: dict | None = Non
     parent = os.environ.get(PARENT_ENV)
     if parent:
         all_tags["mlflow.parentRunId"] = parent
-    with mlflow.start_run(run_name=run_name, tags=all_tags) as run:
-        if log_params:
-            flat = _flatten("", log_params, {})
-            mlflow.log_params({k: v for k, v in flat.items()})
+    axes = {key: all_tags[key] for key in AXES if key in all_tags}
+    # nested: a stage called in the pipeline's own process (stage processes find the parent in PARENT_ENV)
+    with mlflow.start_run(run_name=run_name, tags=all_tags, nested=mlflow.active_run() is not None) as run:
+        mlflow.log_params({**axes, **_flatten("", log_params or {}, {})})
         yield run
 
 
@@ -84,7 +124,8 @@ def pipeline_run(params: Params, name: str):
 
 
 def write_metrics(path: Path, metrics: dict, log: bool = True) -> None:
-    """Write a DVC metrics file atomically and log its numeric leaves to the active MLflow run."""
+    """Write a DVC metrics file atomically and log its numeric leaves to the active MLflow run, except
+    those the run has as params (seed, trials_per_task: settings, not results)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
@@ -92,5 +133,6 @@ def write_metrics(path: Path, metrics: dict, log: bool = True) -> None:
     tmp.replace(path)
     if log and mlflow.active_run():
         flat = _flatten("", metrics, {})
+        logged = mlflow.get_run(mlflow.active_run().info.run_id).data.params
         mlflow.log_metrics({k.replace("/", "_"): float(v) for k, v in flat.items()
-                            if isinstance(v, (int, float)) and not isinstance(v, bool)})
+                            if isinstance(v, (int, float)) and not isinstance(v, bool) and k not in logged})
