@@ -9,7 +9,9 @@ export HF_HUB_OFFLINE := 1
 export TRANSFORMERS_OFFLINE := 1
 export PREFECT_HOME := $(CURDIR)/.prefect
 export PREFECT_SERVER_ANALYTICS_ENABLED := false
-export PREFECT_LOGGING_LEVEL ?= WARNING
+# Prefect logs INFO to its UI; the terminal shows warnings only
+export PREFECT_LOGGING_LEVEL ?= INFO
+export PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL ?= WARNING
 export MLFLOW_ALLOW_FILE_STORE := true
 export PYTHONPATH := $(CURDIR)
 RUN = PATH="$(VENV)/bin:$$PATH"

@@ -6,12 +6,13 @@ from prefect import flow
 
 from flows.dvc_tasks import ablation_targets, dvc_repro
 from gift_core.config import load_params
+from tasks.stage_flows import exported_flow_run
 from tasks.tracking import pipeline_run
 
 
 def _run(targets: list[str], profile: str | None, run_name: str) -> list[dict]:
     params = load_params(profile=profile)
-    with pipeline_run(params, run_name):
+    with pipeline_run(params, run_name), exported_flow_run():   # stage flow runs nest under this one
         return [dvc_repro(target) for target in targets]  # sequential: DVC holds one repo lock
 
 

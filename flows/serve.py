@@ -1,12 +1,18 @@
 """Serve the deployments on a Prefect server: `prefect deployment run 'gift-ablation/injection'`.
 
 `make serve` starts a local server on 127.0.0.1 and then this process (PREFECT_API_URL points at it).
+While it serves, the clone's prefect.toml names that server, so `prefect ...` run from the clone's root
+in any shell talks to it (Prefect reads ./prefect.toml; a fresh shell has no PREFECT_API_URL).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import signal
+import sys
+from contextlib import contextmanager
+from pathlib import Path
 
 from prefect import serve
 
@@ -26,12 +32,23 @@ def deployments(profile: str | None = None) -> list:
     ]
 
 
+@contextmanager
+def clone_settings(api_url: str, path: Path = Path("prefect.toml")):
+    """Write ./prefect.toml pointing Prefect at `api_url` for as long as the deployments are served."""
+    path.write_text(f'# written by `make serve` (flows/serve.py) while it runs\n[api]\nurl = "{api_url}"\n')
+    try:
+        yield path
+    finally:
+        path.unlink(missing_ok=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--port", type=int, default=4200)
     parser.add_argument("--profile", default=None)
     parser.add_argument("--no-server", action="store_true", help="use the server at $PREFECT_API_URL")
     args = parser.parse_args()
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))   # so prefect.toml goes
     server = None
     if not args.no_server:
         os.environ["PREFECT_API_URL"] = f"http://127.0.0.1:{args.port}/api"
@@ -40,7 +57,8 @@ def main() -> None:
         wait_for_server(os.environ["PREFECT_API_URL"])
         print(f"Prefect UI: {os.environ['PREFECT_API_URL'].removesuffix('/api')}  "
               "run e.g.: prefect deployment run 'gift-ablation/injection' --watch", flush=True)
-        serve(*deployments(args.profile))
+        with clone_settings(os.environ["PREFECT_API_URL"]):
+            serve(*deployments(args.profile))
     finally:
         if server:
             server.terminate()

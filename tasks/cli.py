@@ -21,7 +21,8 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
 STAGE_ENV = {
     "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl", "HF_HUB_OFFLINE": "1", "TRANSFORMERS_OFFLINE": "1",
     "PREFECT_HOME": os.path.join(os.getcwd(), ".prefect"), "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
-    "PREFECT_LOGGING_LEVEL": "WARNING", "MLFLOW_ALLOW_FILE_STORE": "true",
+    "PREFECT_LOGGING_LEVEL": "INFO", "PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL": "WARNING",
+    "MLFLOW_ALLOW_FILE_STORE": "true",
 }
 
 
@@ -97,8 +98,13 @@ def run_stage(
     _exit_on_sigterm()
     options = {k: v for k, v in dict(backbone=backbone, variant=variant, benchmark=benchmark, setting=setting,
                                      source=source, seed=seed).items() if v is not None}
+    from tasks.stage_flows import api_configured, run_stage_flow
+
     try:
-        result = function(params, **options)
+        if api_configured():   # a flow run named and tagged by the stage, under the pipeline's flow run
+            result = run_stage_flow(name, options, lambda: function(params, **options))
+        else:
+            result = function(params, **options)
     except (ValueError, FileNotFoundError, RuntimeError) as error:
         typer.secho(f"stage {name} failed: {error}", fg="red", err=True)
         raise typer.Exit(1)
@@ -156,8 +162,34 @@ def pipeline(
     params = _load(None, profile)
     with local_server(), pipeline_run(params, f"pipeline-{params.profile}"):
         command = ["dvc", "repro", *(["--force"] if force else []), *(targets or [])]
-        code = call_process_group(command)
+        code = pipeline_flow(command, params.profile)
     raise typer.Exit(code)
+
+
+class PipelineFailed(RuntimeError):
+    def __init__(self, code: int):
+        super().__init__(f"dvc repro exited {code}")
+        self.code = code
+
+
+def pipeline_flow(command: list[str], profile: str) -> int:
+    """`command` inside the flow run `gift-pipeline`, which every stage's flow run nests under."""
+    from prefect import flow
+
+    from tasks.stage_flows import exported_flow_run
+
+    @flow(name="gift-pipeline", flow_run_name=f"make pipeline ({profile})", log_prints=True)
+    def gift_pipeline(command: list[str]) -> int:
+        with exported_flow_run():
+            code = call_process_group(command)
+        if code:
+            raise PipelineFailed(code)   # the flow run is Failed, the exit code is dvc's
+        return code
+
+    try:
+        return gift_pipeline(command)
+    except PipelineFailed as failure:
+        return failure.code
 
 
 def call_process_group(command: list[str]) -> int:

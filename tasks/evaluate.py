@@ -8,6 +8,7 @@ runner is a params switch.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import mlflow
 import pandas as pd
@@ -40,7 +41,8 @@ def run_rollouts(params: Params, policy_dir: str, specs: list, goals: dict | Non
     """Fan the episodes out over mapped tasks inside a flow run, then merge the shards."""
     workers = min(params.evaluate.workers, len(specs))
 
-    @flow(name="evaluate-rollouts", task_runner=task_runner(params.orchestration.task_runner, workers))
+    @flow(name="evaluate-rollouts", flow_run_name=f"rollouts {Path(policy_dir).name} ({len(specs)} episodes)",
+          task_runner=task_runner(params.orchestration.task_runner, workers))
     def evaluate_rollouts() -> list[dict]:
         shards = shard(specs, workers)
         futures = rollout_shard.map(unmapped(policy_dir), shards, unmapped(goals),

@@ -62,11 +62,12 @@ def goals(params: Params, source: str, seed: int) -> dict:
     # Shards run in this process's threads: torch and MuJoCo release the GIL (expert rollouts for the gt
     # goals ran 1.5x faster in two threads than in one, measured on this 2-core machine).
     workers = params.evaluate.workers
-    with stage_run(params, "goals", f"goals-{name}", tags={"source": source, "goal_seed": str(seed)}):
+    with stage_run(params, "goals", f"goals-{name}", tags={"goal_source": source, "goal_seed": str(seed)}):
         episodes = episode_requests(evaluation_specs(params, source, seed), params.dataset.image_size)
         shards = shard(episodes, workers)
 
-        @flow(name="generate-goals", task_runner=task_runner(params.orchestration.task_runner, workers))
+        @flow(name="generate-goals", flow_run_name=f"goals {name} ({len(shards)} shards)",
+              task_runner=task_runner(params.orchestration.task_runner, workers))
         def generate() -> list:
             futures = goal_shard.map(unmapped(params), unmapped(source), unmapped(seed), shards, unmapped(cache_dir),
                                      list(range(len(shards))))

@@ -1,0 +1,106 @@
+"""Prefect as a user meets it, on one real local server: the README's deployment command in a fresh shell,
+stage flow runs named, tagged and nested under the pipeline's flow run, INFO logs in the UI only."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from prefect import flow, get_client
+from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterParentFlowRunId, LogFilter, LogFilterFlowRunId
+from prefect.settings import PREFECT_API_URL, temporary_settings
+
+from tasks.prefect_server import free_port, start_server, wait_for_server
+from tasks.stage_flows import exported_flow_run
+from test_pipeline import _copy_checkout
+
+ROOT = Path(__file__).resolve().parent.parent
+# one server start, a served deployment and a stage process (torch imports): 50-85 s on 2 busy cores
+pytestmark = pytest.mark.slow
+README = (ROOT / "README.md").read_text()
+
+
+@pytest.fixture(scope="module")
+def api_url(tmp_path_factory):
+    port, home = free_port(), tmp_path_factory.mktemp("prefect")
+    with pytest.MonkeyPatch.context() as patch:   # a database of its own, not the clone's .prefect
+        patch.setenv("PREFECT_HOME", str(home))
+        server = start_server(port, str(home / "server.log"))
+    url = f"http://127.0.0.1:{port}/api"
+    try:
+        wait_for_server(url, process=server)
+        with temporary_settings({PREFECT_API_URL: url}):
+            yield url
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+
+
+def stage_env(api_url: str) -> dict:
+    env = {**os.environ, "PREFECT_API_URL": api_url, "PYTHONPATH": str(ROOT), "PREFECT_LOGGING_LEVEL": "INFO",
+           "PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL": "WARNING"}
+    env.pop("GIFT_PROFILE", None)
+    return env
+
+
+def test_readme_deployment_command_works_in_a_fresh_shell(api_url, tmp_path):
+    command = re.search(r"^(prefect deployment run 'gift-ablation/injection')\s", README, re.M).group(1)
+    clone = tmp_path / "clone"
+    _copy_checkout(clone)
+    serving = subprocess.Popen([sys.executable, "-m", "flows.serve", "--no-server"], cwd=clone,
+                               env={**stage_env(api_url), "PYTHONPATH": str(clone)},
+                               stdout=open(tmp_path / "serve.log", "w"), stderr=subprocess.STDOUT)
+    try:
+        with get_client(sync_client=True) as client:
+            deadline = time.time() + 90
+            while True:
+                try:
+                    client.read_deployment_by_name("gift-ablation/injection")
+                    break
+                except Exception:
+                    assert time.time() < deadline and serving.poll() is None, "deployments never appeared"
+                    time.sleep(1)
+        assert f'url = "{api_url}"' in (clone / "prefect.toml").read_text()
+        fresh_shell = {"HOME": str(tmp_path / "home"), "PATH": f"{Path(sys.executable).parent}:/usr/bin:/bin"}
+        result = subprocess.run(["bash", "-c", command], cwd=clone, env=fresh_shell, capture_output=True,
+                                text=True, timeout=120)
+        assert result.returncode == 0, result.stdout + result.stderr
+        assert "Created flow run" in result.stdout, result.stdout
+    finally:
+        serving.terminate()
+        serving.wait(timeout=30)
+    assert not (clone / "prefect.toml").exists()
+
+
+def test_stage_flow_runs_nest_under_the_pipeline_flow_run(api_url):
+    """A stage process (here `gift run-stage`, failing on a bad variant after its flow run started) becomes a
+    named, tagged child of the pipeline's flow run, and its INFO logs reach the API but not the terminal."""
+    stage = [sys.executable, "-m", "tasks.cli", "run-stage", "evaluate", "--backbone", "mini-cogact",
+             "--variant", "nope", "--benchmark", "tabletop", "--source", "gt", "--seed", "42"]
+
+    @flow(name="gift-pipeline")
+    def pipeline() -> tuple[str, subprocess.CompletedProcess]:
+        with exported_flow_run() as run_id:
+            return run_id, subprocess.run(stage, cwd=ROOT, env=stage_env(api_url), capture_output=True, text=True)
+
+    parent_id, result = pipeline()
+    assert result.returncode == 1 and "unknown policy variant 'nope'" in result.stderr, result.stderr
+    assert "Beginning" not in result.stdout + result.stderr
+    with get_client(sync_client=True) as client:
+        children = client.read_flow_runs(flow_run_filter=FlowRunFilter(
+            parent_flow_run_id=FlowRunFilterParentFlowRunId(any_=[parent_id])))
+        assert [c.name for c in children] == ["evaluate mini-cogact nope tabletop gt 42"]
+        child = children[0]
+        assert {"stage:evaluate", "backbone:mini-cogact", "variant:nope", "benchmark:tabletop"} <= set(child.tags)
+        assert child.state.is_failed() and child.parameters["options"]["variant"] == "nope"
+        assert client.read_flow(child.flow_id).name == "evaluate"
+        tracking = client.read_task_run(child.parent_task_run_id)
+        assert str(tracking.flow_run_id) == parent_id and tracking.name == child.name
+        logs = client.read_logs(LogFilter(flow_run_id=LogFilterFlowRunId(any_=[child.id])))
+        assert any(log.level == 20 and "Beginning subflow run" in log.message for log in logs), \
+            [log.message for log in logs]
