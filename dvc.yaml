@@ -19,7 +19,6 @@ stages:
         - benchmarks.${key}
       outs:
         - data/datasets/${key}
-      metrics:
         - metrics/make_dataset/${key}.json: {cache: false}
 
   split:
@@ -35,7 +34,6 @@ stages:
         - dataset.train_fraction
       outs:
         - data/split/${key}
-      metrics:
         - metrics/split/${key}.json: {cache: false}
 
   features:
@@ -66,7 +64,6 @@ stages:
       - seed
     outs:
       - models/editor/base
-    metrics:
       - metrics/editor_pretrain/base.json: {cache: false}
 
   editor_lora:
@@ -81,7 +78,6 @@ stages:
       - seed
     outs:
       - models/editor/lora
-    metrics:
       - metrics/editor_lora/lora.json: {cache: false}
 
   editor_susie:
@@ -98,7 +94,6 @@ stages:
       - seed
     outs:
       - models/editor/susie
-    metrics:
       - metrics/editor_susie/susie.json: {cache: false}
 
   goals:
@@ -124,7 +119,6 @@ stages:
         - goals/index/${item}-${goals.seed}.json
         - goals/cache/${item}-${goals.seed}:
             persist: true   # content-addressed: a rerun reuses every entry still valid
-      metrics:
         - metrics/goals/${item}-${goals.seed}.json: {cache: false}
 
   goals_seed:
@@ -149,7 +143,6 @@ stages:
         - goals/index/${goals.seed_source}-${item}.json
         - goals/cache/${goals.seed_source}-${item}:
             persist: true
-      metrics:
         - metrics/goals/${goals.seed_source}-${item}.json: {cache: false}
 
   edit_quality:
@@ -165,7 +158,6 @@ stages:
       - goals
     outs:
       - reports/goal_grids
-    metrics:
       - metrics/edit_quality/quality.json: {cache: false}
 
   pretrain:
@@ -184,10 +176,8 @@ stages:
       - seed
     outs:
       - models/policies/${item.benchmark}/${item.backbone}-base
-    metrics:
       - metrics/pretrain/${item.benchmark}-${item.backbone}.json: {cache: false}
-    plots:
-      - metrics/pretrain/${item.benchmark}-${item.backbone}-loss.csv: {cache: false, x: step, y: loss}
+      - metrics/pretrain/${item.benchmark}-${item.backbone}-loss.csv: {cache: false}
 
   finetune:
     matrix:
@@ -211,8 +201,8 @@ stages:
       - seed
     outs:
       - models/policies/${item.benchmark}/${item.backbone}-${item.variant}
-    metrics:
       - metrics/finetune/${item.benchmark}-${item.backbone}-${item.variant}.json: {cache: false}
+      - metrics/finetune/${item.benchmark}-${item.backbone}-${item.variant}-loss.csv: {cache: false}
 
   finetune_ablation:
     foreach: ${ablations.variants}
@@ -234,8 +224,8 @@ stages:
         - seed
       outs:
         - models/policies/${ablations.benchmark}/${ablations.backbone}-${item}
-      metrics:
         - metrics/finetune/${ablations.benchmark}-${ablations.backbone}-${item}.json: {cache: false}
+        - metrics/finetune/${ablations.benchmark}-${ablations.backbone}-${item}-loss.csv: {cache: false}
 
   # main results: every backbone x policy x benchmark, in every setting, goals from evaluate.goal_source
   evaluate:
@@ -258,7 +248,7 @@ stages:
       - evaluate.seed_offset
       - benchmarks.${item.benchmark}
       - dataset.image_size
-    metrics:
+    outs:
       - metrics/evaluate/${item.backbone}-${item.policy}-${item.benchmark}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
 
   # injection and modality ablations: the extra variants on one backbone, benchmark and setting
@@ -280,7 +270,7 @@ stages:
         - evaluate.seed_offset
         - benchmarks.${ablations.benchmark}.task_families
         - dataset.image_size
-      metrics:
+      outs:
         - metrics/evaluate/${ablations.backbone}-${item}-${ablations.benchmark}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
 
   # goal-quality ablation: the GIFT policy fed goals from other sources
@@ -301,7 +291,7 @@ stages:
         - evaluate.seed_offset
         - benchmarks.${ablations.benchmark}.task_families
         - dataset.image_size
-      metrics:
+      outs:
         - metrics/evaluate/${ablations.backbone}-gift-${ablations.benchmark}-${item}-${goals.seed}.json: {cache: false}
 
   # editing-seed robustness: the GIFT policy with goals generated at other seeds
@@ -323,7 +313,7 @@ stages:
         - evaluate.seed_offset
         - benchmarks.${ablations.benchmark}.task_families
         - dataset.image_size
-      metrics:
+      outs:
         - metrics/evaluate/${ablations.backbone}-gift-${ablations.benchmark}-${goals.seed_source}-${item}.json: {cache: false}
 
   report:
@@ -346,4 +336,24 @@ stages:
           cache: false
     plots:
       - reports/figures:
+          cache: false
+    metrics:   # the headline numbers, committed to git so revisions and experiments compare
+      - metrics/summary:
+          cache: false
+
+  # training losses as matplotlib images: DVC shows them as image plots (no JavaScript, works offline)
+  loss_plots:
+    cmd: python -m tasks.cli run-stage loss_plots
+    deps:
+      - metrics/pretrain
+      - metrics/finetune
+      - gift_core/loss_plots.py
+      - tasks/loss_plots.py
+    params:
+      - backbones
+      - evaluate.benchmarks
+      - finetune.variants
+      - ablations
+    plots:
+      - reports/plots:
           cache: false

@@ -46,6 +46,7 @@ STAGES = {
     "finetune": "tasks.policy:finetune",
     "evaluate": "tasks.evaluate:evaluate",
     "report": "tasks.report:report_stage",
+    "loss_plots": "tasks.loss_plots:loss_plots",
 }
 
 

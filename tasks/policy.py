@@ -62,6 +62,7 @@ def finetune(params: Params, backbone: str, variant: str, benchmark: str) -> dic
         result = train.finetune(base_dir, spec, episodes, load_features(paths.features_dir(benchmark)),
                                 params.finetune, out, seed=params.seed)
         _log_losses(result.losses)
+        _write_loss_curve(paths.METRICS / "finetune" / f"{benchmark}-{backbone}-{variant}-loss.csv", result.losses)
         base, tuned = load_policy(base_dir), load_policy(out)
         params_base = sum(p.numel() for p in base.parameters())
         params_total = sum(p.numel() for p in tuned.parameters())

@@ -14,6 +14,7 @@ from tasks.tracking import stage_run
 
 TABLES = paths.REPORTS / "tables"
 FIGURES = paths.REPORTS / "figures"
+SUMMARY = paths.METRICS / "summary"   # git-tracked DVC metrics: `dvc metrics diff`, `dvc exp show` compare them
 
 
 def _read_dir(directory: Path) -> dict[str, dict]:
@@ -43,6 +44,29 @@ def build_tables(params: Params) -> list[report.Table]:
     return tables
 
 
+def initials(setting: str) -> str:
+    return "".join(word[0] for word in setting.split("_")).upper()   # visual_matching -> VM
+
+
+def write_summary(params: Params) -> list[Path]:
+    """The headline numbers, one small file per benchmark and backbone: the main results' success mean of
+    each policy in each setting ({policy: {"VM": mean, "VA": mean}}), so `dvc metrics show` is a few short rows."""
+    runs = report.load_evaluations(paths.METRICS / "evaluate")
+    source, seed = params.evaluate.goal_source, params.goals.seed
+    SUMMARY.mkdir(parents=True, exist_ok=True)
+    written = []
+    for benchmark in params.evaluate.benchmarks:
+        for backbone in params.backbones:
+            summary = {policy: {initials(setting): round(runs[key]["success_mean"], 4)
+                                for setting in params.settings_of(benchmark)
+                                if (key := (backbone, policy, benchmark, setting, source, seed)) in runs}
+                       for policy in params.evaluate.policies}
+            path = SUMMARY / f"{benchmark}-{backbone}.json"
+            path.write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
+            written.append(path)
+    return written
+
+
 @task(name="report")
 def report_stage(params: Params) -> dict:
     with stage_run(params, "report", "report"):
@@ -61,4 +85,6 @@ def report_stage(params: Params) -> dict:
         summary = TABLES / "README.md"
         summary.write_text(intro + "\n".join(t.markdown() for t in tables))
         mlflow.log_artifacts(str(TABLES), "tables")
+        for path in write_summary(params):
+            mlflow.log_artifact(str(path), "summary")
         return {"tables": [t.name for t in tables]}
