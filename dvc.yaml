@@ -357,3 +357,23 @@ stages:
     plots:
       - reports/plots:
           cache: false
+
+  # base vs GIFT rollout videos (first videos.episodes_per_task seeds of every task), goal image in a corner
+  videos:
+    cmd: python -m tasks.cli run-stage videos
+    deps:
+      - models/policies/${ablations.benchmark}/${ablations.backbone}-base
+      - models/policies/${ablations.benchmark}/${ablations.backbone}-gift
+      - goals/index/${evaluate.goal_source}-${goals.seed}.json
+      - gift_core/video.py
+      - gift_core/sim
+      - tasks/videos.py
+    params:
+      - videos
+      - ablations
+      - evaluate.seed_offset
+      - benchmarks.${ablations.benchmark}.task_families
+      - dataset.image_size
+    outs:
+      - reports/videos:
+          cache: false

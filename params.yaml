@@ -112,6 +112,10 @@ ablations:
   variants: [no_contrast, film, cross_attn, no_language]   # extra fine-tunes (injection and modality tables)
   goal_sources: [degraded, susie, turbo, ours]             # the gift policy with other goals (goal-quality table)
 
+videos:                      # stage videos: base vs GIFT on the ablation backbone and benchmark
+  episodes_per_task: 1       # the first K evaluation seeds of every task (at most evaluate.trials_per_task)
+  fps: 10
+
 tracking:
   uri: sqlite:///mlflow/mlflow.db
   experiment: gift

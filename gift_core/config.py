@@ -163,6 +163,12 @@ class OrchestrationParams(Section):
     retries: int = Field(ge=0, le=10)
 
 
+class VideoParams(Section):
+    """Rollout videos (stage videos): base vs GIFT side by side on the ablation backbone and benchmark."""
+    episodes_per_task: int = Field(1, ge=1, le=8)   # the first K evaluation seeds of every task
+    fps: int = Field(10, ge=1, le=60)
+
+
 class Params(Section):
     profile: str
     seed: int = Field(ge=0)
@@ -179,6 +185,7 @@ class Params(Section):
     ablations: AblationParams
     tracking: TrackingParams
     orchestration: OrchestrationParams
+    videos: VideoParams = VideoParams()
 
     @model_validator(mode="after")
     def _cross_references(self) -> "Params":

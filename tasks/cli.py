@@ -47,6 +47,7 @@ STAGES = {
     "evaluate": "tasks.evaluate:evaluate",
     "report": "tasks.report:report_stage",
     "loss_plots": "tasks.loss_plots:loss_plots",
+    "videos": "tasks.videos:videos",
 }
 
 
