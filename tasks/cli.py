@@ -14,6 +14,7 @@ from typing import Optional
 import typer
 
 from gift_core.config import ConfigError, load_params
+from tasks.stage_flows import api_configured, run_stage_flow
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
 
@@ -100,8 +101,6 @@ def run_stage(
     _exit_on_sigterm()
     options = {k: v for k, v in dict(backbone=backbone, variant=variant, benchmark=benchmark, setting=setting,
                                      source=source, seed=seed).items() if v is not None}
-    from tasks.stage_flows import api_configured, run_stage_flow
-
     try:
         if api_configured():   # a flow run named and tagged by the stage, under the pipeline's flow run
             result = run_stage_flow(name, options, lambda: function(params, **options))

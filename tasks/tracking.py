@@ -16,6 +16,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import mlflow
+from mlflow.exceptions import MlflowException
 
 from gift_core.config import Params
 
@@ -72,7 +73,7 @@ def create_experiment(uri: str, name: str) -> str:
     root = artifact_root(uri)
     try:
         experiment_id = mlflow.create_experiment(name, artifact_location=root)
-    except mlflow.exceptions.MlflowException:   # created meanwhile by another process
+    except MlflowException:   # created meanwhile by another process
         return mlflow.get_experiment_by_name(name).experiment_id
     if root and not Path(root).is_absolute():
         with sqlite3.connect(sqlite_path(uri)) as db:

@@ -79,6 +79,11 @@ def test_reports_come_from_stage_metrics(smoke):
         assert (tables / f"{name}.md").exists(), name
     assert (smoke["repo"] / "reports" / "figures" / "main_tabletop.png").stat().st_size > 1000
     assert list((smoke["repo"] / "reports" / "goal_grids").glob("*.png"))
+    summary = json.loads((smoke["repo"] / "metrics" / "summary" / "tabletop-mini-cogact.json").read_text())
+    assert summary["gift"]["VM"] == round(evaluation["settings"]["visual_matching"]["success_mean"], 4)
+    for plot in ("pretrain_tabletop.png", "finetune_tabletop.png"):
+        assert (smoke["repo"] / "reports" / "plots" / plot).stat().st_size > 1000, plot
+    assert len(list((smoke["repo"] / "reports" / "videos").glob("*.mp4"))) == 2   # pick and drawer, 1 seed
 
 
 def test_goals_fan_out_over_mapped_shards(smoke):
@@ -109,7 +114,8 @@ def test_changing_one_param_reruns_only_its_dependents(smoke):
     assert not any(s.startswith(("pretrain@", "goals@")) for s in changed), changed
 
 
-def test_mlflow_run_tree(smoke):
+def test_mlflow_run_tree(smoke, monkeypatch):
+    import mlflow
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri=f"sqlite:///{smoke['repo'] / 'mlflow' / 'mlflow.db'}")
@@ -127,6 +133,31 @@ def test_mlflow_run_tree(smoke):
     evaluations = [r for r in children if r.data.tags["stage"] == "evaluate"]
     assert all("settings.visual_matching.success_mean" in r.data.metrics for r in evaluations)
     assert {r.data.tags["variant"] for r in evaluations} >= {"base", "gift"}
+    for run in evaluations:
+        assert {"backbone", "variant", "benchmark", "goal_source", "seed", "trials_per_task"} <= set(run.data.params)
+        assert "seed" not in run.data.metrics and run.data.tags["uses_goal"] in ("true", "false")
+    monkeypatch.chdir(smoke["repo"])   # artifact locations are relative to the clone
+    mlflow.set_tracking_uri(client.tracking_uri)
+    episodes = mlflow.load_table("episodes.json", run_ids=[evaluations[0].info.run_id])
+    assert set(episodes.columns) == {"task", "setting", "seed", "success", "length"} and len(episodes) > 0
+    mlflow.set_tracking_uri(None)
+
+
+def test_prefect_flow_runs_nest_under_the_pipeline(smoke):
+    from prefect import get_client
+    from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterName, FlowRunFilterParentFlowRunId
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    with temporary_settings({PREFECT_API_URL: smoke["server_env"]["PREFECT_API_URL"]}), \
+            get_client(sync_client=True) as client:
+        named = FlowRunFilter(name=FlowRunFilterName(any_=["make pipeline (smoke)"]))
+        parents = client.read_flow_runs(flow_run_filter=named)
+        assert len(parents) == 1 and parents[0].state.is_completed()
+        children = client.read_flow_runs(flow_run_filter=FlowRunFilter(
+            parent_flow_run_id=FlowRunFilterParentFlowRunId(any_=[parents[0].id])), limit=200)
+    names = {c.name for c in children}
+    assert {"pretrain mini-cogact tabletop", "finetune mini-cogact gift tabletop", "editor_lora"} <= names, names
+    assert any("stage:evaluate" in c.tags and "variant:gift" in c.tags for c in children)
 
 
 def test_served_deployment_run_completes(smoke):
