@@ -68,8 +68,7 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
     tags = {"backbone": backbone, "variant": variant, "benchmark": benchmark, "settings": ",".join(settings),
             "goal_source": source, "uses_goal": str(uses_goal).lower(), "goal_seed": str(seed)}
     with stage_run(params, "evaluate", f"evaluate-{name}", tags=tags,
-                   log_params={"seed": seed, "trials_per_task": params.evaluate.trials_per_task,
-                               "uses_goal": uses_goal}):
+                   log_params={"seed": seed, "trials_per_task": params.evaluate.trials_per_task}):
         goals = None
         if uses_goal:
             goals = load_goals(paths.goal_index_path(source, seed), paths.goal_cache_dir() / f"{source}-{seed}")

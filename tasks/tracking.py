@@ -22,7 +22,7 @@ from gift_core.config import Params
 
 PARENT_ENV = "GIFT_MLFLOW_PARENT_RUN"
 # tags that are also params, so the compare view can plot and group by them
-AXES = ("backbone", "variant", "benchmark", "goal_source")
+AXES = ("backbone", "variant", "benchmark", "goal_source", "uses_goal")
 
 
 def git_commit() -> str:

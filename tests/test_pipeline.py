@@ -55,7 +55,9 @@ def smoke(tmp_path_factory):
     _run(["git", "add", "-A"], repo, env)
     _run(["git", "commit", "-qm", "smoke"], repo, env)
     port = free_port()
-    server = start_server(port, str(repo.parent / "prefect-server.log"))
+    with pytest.MonkeyPatch.context() as patch:   # a database of its own, not the caller's .prefect
+        patch.setenv("PREFECT_HOME", env["PREFECT_HOME"])
+        server = start_server(port, str(repo.parent / "prefect-server.log"))
     api_url = f"http://127.0.0.1:{port}/api"
     try:
         wait_for_server(api_url, process=server)
@@ -115,7 +117,6 @@ def test_changing_one_param_reruns_only_its_dependents(smoke):
 
 
 def test_mlflow_run_tree(smoke, monkeypatch):
-    import mlflow
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri=f"sqlite:///{smoke['repo'] / 'mlflow' / 'mlflow.db'}")
@@ -137,10 +138,8 @@ def test_mlflow_run_tree(smoke, monkeypatch):
         assert {"backbone", "variant", "benchmark", "goal_source", "seed", "trials_per_task"} <= set(run.data.params)
         assert "seed" not in run.data.metrics and run.data.tags["uses_goal"] in ("true", "false")
     monkeypatch.chdir(smoke["repo"])   # artifact locations are relative to the clone
-    mlflow.set_tracking_uri(client.tracking_uri)
-    episodes = mlflow.load_table("episodes.json", run_ids=[evaluations[0].info.run_id])
+    episodes = client.load_table(experiment.experiment_id, "episodes.json", run_ids=[evaluations[0].info.run_id])
     assert set(episodes.columns) == {"task", "setting", "seed", "success", "length"} and len(episodes) > 0
-    mlflow.set_tracking_uri(None)
 
 
 def test_prefect_flow_runs_nest_under_the_pipeline(smoke):

@@ -72,7 +72,7 @@ def test_artifacts_live_under_mlflow_relative_to_the_clone(clone, tmp_path):
     assert {a.path for a in client.list_artifacts(run_id)} == {"notes", "episodes.json"}
     downloaded = client.download_artifacts(run_id, "notes/note.txt", str(tmp_path))
     assert Path(downloaded).read_text() == "hello"
-    table = mlflow.load_table("episodes.json", run_ids=[run_id])
+    table = client.load_table(client.get_experiment_by_name("gift").experiment_id, "episodes.json", run_ids=[run_id])
     assert list(table["success"]) == [True, False]
 
 
