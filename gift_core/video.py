@@ -89,6 +89,7 @@ def compare(policies: dict[str, MiniVLA], spec: EpisodeSpec, goal_image: np.ndar
     """Record `spec` with every policy (the goal image goes to those that read goals) into one MP4;
     returns each policy's success."""
     goals = {label: goal_image if policy.config.goal else None for label, policy in policies.items()}
-    recordings = {label: record(policy, spec, goals[label], image_size, max_steps) for label, policy in policies.items()}
+    recordings = {label: record(policy, spec, goals[label], image_size, max_steps)
+                  for label, policy in policies.items()}
     write_mp4(side_by_side(recordings, goals), path, fps)
     return {label: rec.success for label, rec in recordings.items()}
