@@ -9,7 +9,9 @@ export HF_HUB_OFFLINE := 1
 export TRANSFORMERS_OFFLINE := 1
 export PREFECT_HOME := $(CURDIR)/.prefect
 export PREFECT_SERVER_ANALYTICS_ENABLED := false
-export PREFECT_LOGGING_LEVEL ?= WARNING
+# Prefect logs INFO to its UI; the terminal shows warnings only
+export PREFECT_LOGGING_LEVEL ?= INFO
+export PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL ?= WARNING
 export MLFLOW_ALLOW_FILE_STORE := true
 export PYTHONPATH := $(CURDIR)
 RUN = PATH="$(VENV)/bin:$$PATH"
@@ -52,6 +54,6 @@ serve: setup
 	$(RUN) python -m flows.serve --port $(PREFECT_PORT)
 
 ui: setup
-	$(RUN) mlflow ui --backend-store-uri sqlite:///mlflow/mlflow.db --host 127.0.0.1 --port $(MLFLOW_PORT)
+	$(RUN) python -m tasks.cli ui --port $(MLFLOW_PORT)
 
 .PHONY: help system-deps setup pipeline test test-fast bench serve ui

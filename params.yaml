@@ -112,6 +112,10 @@ ablations:
   goal_sources: [degraded, susie, turbo]                   # the gift policy with other goals (goal-quality table;
                                                            # ours comes from evaluate.extra_goal_sources)
 
+videos:                      # stage videos: base vs GIFT on the ablation backbone and benchmark
+  episodes_per_task: 1       # the first K evaluation seeds of every task (at most evaluate.trials_per_task)
+  fps: 10
+
 tracking:
   uri: sqlite:///mlflow/mlflow.db
   experiment: gift

@@ -8,7 +8,10 @@ runner is a params switch.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
+import mlflow
+import pandas as pd
 from prefect import flow, task, unmapped
 from prefect.cache_policies import NO_CACHE
 
@@ -40,7 +43,8 @@ def run_rollouts(params: Params, policy_dir: str, specs: list, goals: dict | Non
     """Fan the episodes out over mapped tasks inside a flow run, then merge the shards."""
     workers = min(params.evaluate.workers, len(specs))
 
-    @flow(name="evaluate-rollouts", task_runner=task_runner(params.orchestration.task_runner, workers))
+    @flow(name="evaluate-rollouts", flow_run_name=f"rollouts {Path(policy_dir).name} ({len(specs)} episodes)",
+          task_runner=task_runner(params.orchestration.task_runner, workers))
     def evaluate_rollouts() -> list[dict]:
         shards = shard(specs, workers)
         futures = rollout_shard.map(unmapped(policy_dir), shards, unmapped(goals),
@@ -63,10 +67,11 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
     name = evaluation_name(backbone, variant, benchmark, source, seed)
     specs = rollouts.eval_specs(benchmark, benchmark_spec(params, benchmark).task_families, settings,
                                 params.evaluate.trials_per_task, params.evaluate.seed_offset)
+    # goal_source: the goals of the table this run belongs to (base and baseline runs read none: uses_goal)
     tags = {"backbone": backbone, "variant": variant, "benchmark": benchmark, "settings": ",".join(settings),
-            "source": source if uses_goal else "none", "goal_seed": str(seed)}
+            "goal_source": source, "uses_goal": str(uses_goal).lower(), "goal_seed": str(seed)}
     with stage_run(params, "evaluate", f"evaluate-{name}", tags=tags,
-                   log_params={"trials_per_task": params.evaluate.trials_per_task}):
+                   log_params={"seed": seed, "trials_per_task": params.evaluate.trials_per_task}):
         goals = None
         if uses_goal:
             goals = load_goals(paths.goal_index_path(source, seed), paths.goal_cache_dir() / f"{source}-{seed}")
@@ -82,6 +87,7 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
             "episodes": episode_records(summary["records"]),
         }
         write_metrics(paths.metrics_path("evaluate", name), metrics)
+        mlflow.log_table(pd.DataFrame(metrics["episodes"], columns=EPISODE_FIELDS), artifact_file="episodes.json")
         return {s: m["success_mean"] for s, m in metrics["settings"].items()}
 
 

@@ -61,7 +61,8 @@ def run_goal_shards(params: Params, source: str, seed: int, episodes: list, cach
     """Fan goal generation out over mapped tasks (one shard per worker) inside a flow run."""
     shards = shard(episodes, params.evaluate.workers)
 
-    @flow(name="generate-goals", task_runner=task_runner(params.orchestration.task_runner, len(shards)))
+    @flow(name="generate-goals", flow_run_name=f"goals {source}-{seed} ({len(shards)} shards)",
+          task_runner=task_runner(params.orchestration.task_runner, len(shards)))
     def generate() -> list:
         futures = goal_shard.map(unmapped(params), unmapped(source), unmapped(seed), shards, unmapped(cache_dir),
                                  list(range(len(shards))))
@@ -79,7 +80,7 @@ def goals(params: Params, source: str, seed: int) -> dict:
     # Shards run in this process's threads: torch and MuJoCo release the GIL (expert rollouts for the gt
     # goals ran 1.5x faster in two threads than in one, measured on this 2-core machine).
     workers = params.evaluate.workers
-    with stage_run(params, "goals", f"goals-{name}", tags={"source": source, "goal_seed": str(seed)}):
+    with stage_run(params, "goals", f"goals-{name}", tags={"goal_source": source, "goal_seed": str(seed)}):
         episodes = episode_requests(evaluation_specs(params, source, seed), params.dataset.image_size)
         started = time.perf_counter()
         parts = run_goal_shards(params, source, seed, episodes, cache_dir)

@@ -22,7 +22,9 @@ def smoke(tmp_path_factory):
     repo = tmp_path_factory.mktemp("smoke") / "repo"
     env = make_smoke_repo(repo)
     port = free_port()
-    server = start_server(port, str(repo.parent / "prefect-server.log"))
+    with pytest.MonkeyPatch.context() as patch:   # a database of its own, not the caller's .prefect
+        patch.setenv("PREFECT_HOME", env["PREFECT_HOME"])
+        server = start_server(port, str(repo.parent / "prefect-server.log"))
     api_url = f"http://127.0.0.1:{port}/api"
     try:
         wait_for_server(api_url, process=server)
