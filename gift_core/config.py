@@ -44,6 +44,15 @@ class BenchmarkParams(Section):
     episodes_per_task: int = Field(ge=2)
     # evaluation settings for this benchmark (default: evaluate.settings)
     settings: list[Literal["visual_matching", "variant_aggregation"]] | None = Field(default=None, min_length=1)
+    # share of the demos recorded in each look (default: all in dataset.setting)
+    demo_settings: dict[Literal["visual_matching", "variant_aggregation"], float] | None = None
+
+    @field_validator("demo_settings")
+    @classmethod
+    def _shares(cls, shares: dict | None) -> dict | None:
+        if shares is not None and (not shares or min(shares.values()) <= 0 or abs(sum(shares.values()) - 1) > 1e-6):
+            raise ValueError(f"shares must be positive and sum to 1, got {shares}")
+        return shares
 
 
 class EncoderParams(Section):
@@ -56,6 +65,7 @@ class TrainParams(Section):
     batch_size: int = Field(ge=1)
     lr: float = Field(gt=0.0, lt=1.0)
     checkpoint_every: int = Field(default=200, ge=1)   # optimiser steps between resumable checkpoints
+    steps: int | None = Field(default=None, ge=1)       # optimiser steps; when set, the budget instead of epochs
 
 
 class FinetuneParams(TrainParams):
@@ -140,6 +150,7 @@ class EvaluateParams(Section):
     settings: list[Literal["visual_matching", "variant_aggregation"]] = Field(min_length=1)
     trials_per_task: int = Field(ge=1)
     seed_offset: int = Field(ge=0)
+    validation_seed_offset: int = Field(default=200000, ge=0)   # the seeds recipes are chosen on (`--seeds validation`)
     workers: int = Field(ge=1)
     policies: list[str] = Field(min_length=1)
     goal_source: GoalSource = "ours"
@@ -212,6 +223,10 @@ class Params(Section):
             raise ValueError(f"goals.sources: {missing} are evaluated but not generated")
         if self.ablations.backbone not in self.backbones:
             raise ValueError(f"ablations.backbone: {self.ablations.backbone!r} is not in backbones {self.backbones}")
+        evaluation, validation = self.evaluate.seed_offset, self.evaluate.validation_seed_offset
+        if abs(evaluation - validation) < self.evaluate.trials_per_task:
+            raise ValueError(f"evaluate.validation_seed_offset: seeds {validation}.. overlap the evaluation seeds "
+                             f"{evaluation}..{evaluation + self.evaluate.trials_per_task - 1}")
         if self.editor.turbo_steps > self.editor.steps:
             raise ValueError("editor.turbo_steps: must not exceed editor.steps")
         return self
@@ -219,6 +234,17 @@ class Params(Section):
     def settings_of(self, benchmark: str) -> list[str]:
         """The settings `benchmark` is evaluated in: its own `settings`, else evaluate.settings."""
         return benchmark_spec(self, benchmark).settings or self.evaluate.settings
+
+    def demo_settings_of(self, benchmark: str) -> dict[str, float]:
+        """The share of `benchmark`'s demos recorded in each look: its own `demo_settings`, else dataset.setting."""
+        return benchmark_spec(self, benchmark).demo_settings or {self.dataset.setting: 1.0}
+
+    def seed_offset_of(self, seeds: str) -> int:
+        """First seed of the `evaluation` (test) or `validation` range."""
+        offsets = {"evaluation": self.evaluate.seed_offset, "validation": self.evaluate.validation_seed_offset}
+        if seeds not in offsets:
+            raise ValueError(f"unknown seed range {seeds!r}; valid: {sorted(offsets)}")
+        return offsets[seeds]
 
     def hash(self) -> str:
         """Stable hash of the validated params (tagged on every MLflow run)."""

@@ -16,7 +16,10 @@ import torch.nn.functional as F
 from torch import nn
 
 IMAGE_SIZE = 128
-FEATURE_SHAPE = (1280, IMAGE_SIZE // 32, IMAGE_SIZE // 32)
+# MobileNetV2 blocks kept for F_t: all 19 give (1280, 4, 4) at stride 32; the first 14 give (96, 8, 8) at stride 16
+FEATURE_SHAPES = {19: (1280, IMAGE_SIZE // 32, IMAGE_SIZE // 32), 14: (96, IMAGE_SIZE // 16, IMAGE_SIZE // 16)}
+FEATURE_BLOCKS = 19
+FEATURE_SHAPE = FEATURE_SHAPES[FEATURE_BLOCKS]
 TEXT_DIM = 384
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -40,7 +43,7 @@ class ImageEncoder(nn.Module):
 
         backbone = mobilenet_v2()
         backbone.load_state_dict(torch.load(mobilenet_weights_path(), map_location="cpu", weights_only=True))
-        self.features = backbone.features
+        self.features = backbone.features[:FEATURE_BLOCKS]
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
         self.requires_grad_(False)

@@ -18,7 +18,7 @@ from safetensors.torch import load_file, save_file
 from tqdm.auto import tqdm
 
 from gift_core.data.episodes import Episode
-from gift_core.encoders import encode_images, encode_texts
+from gift_core.encoders import FEATURE_SHAPE, encode_images, encode_texts
 from gift_core.policies.base import atomic_write
 
 FEATURES_FILE = "features.safetensors"
@@ -58,7 +58,7 @@ def encode_episodes(episodes: list[Episode], batch_size: int = 64, dtype: torch.
         raise ValueError("encode_episodes: no episodes given")
     lengths = torch.tensor([len(e) for e in episodes])
     starts = torch.cumsum(lengths, 0) - lengths
-    features = torch.empty(int(lengths.sum()), 1280, 4, 4, dtype=dtype)
+    features = torch.empty(int(lengths.sum()), *FEATURE_SHAPE, dtype=dtype)
     for episode, start in zip(tqdm(episodes, desc="encode frames", disable=not progress), starts.tolist()):
         features[start:start + len(episode)] = encode_images(episode.images, batch_size).to(dtype)
     instructions = sorted({e.instruction for e in episodes})

@@ -112,15 +112,17 @@ def epoch_order(n: int, seed: int, epoch: int) -> torch.Tensor:
 
 
 def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset, *, epochs: int,
-        batch_size: int, lr: float, out_dir: str | Path, use_goals: bool, seed: int = 0,
+        batch_size: int, steps: int | None = None, lr: float, out_dir: str | Path, use_goals: bool, seed: int = 0,
         checkpoint_every: int = 200, stop_after: int | None = None, progress: bool = False) -> TrainResult:
-    """Train `trainable` (the rest must already be frozen), resuming from out_dir's latest checkpoint."""
+    """Train `trainable` (the rest must already be frozen), resuming from out_dir's latest checkpoint.
+
+    The budget is `steps` optimiser steps when given, else `epochs` passes over the data."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     optimizer = torch.optim.AdamW(trainable, lr=lr, weight_decay=0.0)
     noise = torch.Generator().manual_seed(seed)
     steps_per_epoch = math.ceil(len(data) / batch_size)
-    total = epochs * steps_per_epoch
+    total = steps or epochs * steps_per_epoch
     step, losses = 0, []
     existing = checkpoints(out_dir)
     if existing:
@@ -170,8 +172,8 @@ def pretrain(backbone: str, episodes: list[Episode], features: FeatureCache, par
     policy.set_normalization(states, actions)
     data = FrameDataset(episodes, features, policy.config.chunk_size)
     return fit(policy, list(policy.parameters()), data, epochs=params.epochs, batch_size=params.batch_size,
-               lr=params.lr, out_dir=out_dir, use_goals=False, seed=seed, checkpoint_every=params.checkpoint_every,
-               stop_after=stop_after, progress=progress)
+               steps=params.steps, lr=params.lr, out_dir=out_dir, use_goals=False, seed=seed,
+               checkpoint_every=params.checkpoint_every, stop_after=stop_after, progress=progress)
 
 
 def make_variant(base: MiniVLA, variant: VariantParams) -> MiniVLA:
@@ -193,6 +195,6 @@ def finetune(base_dir: str | Path, variant: VariantParams, episodes: list[Episod
     policy = make_variant(load_policy(base_dir), variant)
     trainable = policy.freeze_for_finetune()
     data = FrameDataset(episodes, features, policy.config.chunk_size)
-    return fit(policy, trainable, data, epochs=params.epochs, batch_size=params.batch_size, lr=params.lr,
-               out_dir=out_dir, use_goals=variant.goal, seed=seed, checkpoint_every=params.checkpoint_every,
-               stop_after=stop_after, progress=progress)
+    return fit(policy, trainable, data, epochs=params.epochs, batch_size=params.batch_size, steps=params.steps,
+               lr=params.lr, out_dir=out_dir, use_goals=variant.goal, seed=seed,
+               checkpoint_every=params.checkpoint_every, stop_after=stop_after, progress=progress)

@@ -72,6 +72,7 @@ def run_stage(
     setting: Optional[str] = typer.Option(None),
     source: Optional[str] = typer.Option(None),
     seed: Optional[int] = typer.Option(None),
+    seeds: Optional[str] = typer.Option(None, help="evaluate: `evaluation` (default) or `validation` seeds"),
     params_file: Optional[str] = typer.Option(None, "--params", help="params.yaml to load (default: ./params.yaml)"),
     profile: Optional[str] = typer.Option(None, help="overlay profiles/<name>.yaml (default: $GIFT_PROFILE)"),
 ):
@@ -81,7 +82,7 @@ def run_stage(
     _limit_threads()
     _exit_on_sigterm()
     options = {k: v for k, v in dict(backbone=backbone, variant=variant, benchmark=benchmark, setting=setting,
-                                     source=source, seed=seed).items() if v is not None}
+                                     source=source, seed=seed, seeds=seeds).items() if v is not None}
     try:
         result = function(params, **options)
     except (ValueError, FileNotFoundError, RuntimeError) as error:

@@ -51,17 +51,20 @@ def run_rollouts(params: Params, policy_dir: str, specs: list, goals: dict | Non
 
 @task(name="evaluate")
 def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source: str, seed: int,
-             setting: str | None = None) -> dict:
-    """Roll out one policy on one benchmark, in `setting` or else every setting of the benchmark's."""
+             setting: str | None = None, seeds: str = "evaluation") -> dict:
+    """Roll out one policy on one benchmark, in `setting` or else every setting of the benchmark's.
+
+    `seeds`: the `evaluation` (test) range, or the `validation` range recipes are chosen on; a validation
+    run writes its metrics under a name ending in `-validation`."""
     if variant != "base" and variant not in params.variants:
         raise ValueError(f"unknown policy variant {variant!r}; valid: ['base', *{sorted(params.variants)}]")
     uses_goal = variant != "base" and params.variants[variant].goal
     settings = [setting] if setting else params.settings_of(benchmark)
-    name = evaluation_name(backbone, variant, benchmark, source, seed)
+    name = evaluation_name(backbone, variant, benchmark, source, seed) + ("" if seeds == "evaluation" else f"-{seeds}")
     specs = rollouts.eval_specs(benchmark, benchmark_spec(params, benchmark).task_families, settings,
-                                params.evaluate.trials_per_task, params.evaluate.seed_offset)
+                                params.evaluate.trials_per_task, params.seed_offset_of(seeds))
     tags = {"backbone": backbone, "variant": variant, "benchmark": benchmark, "settings": ",".join(settings),
-            "source": source if uses_goal else "none", "goal_seed": str(seed)}
+            "source": source if uses_goal else "none", "goal_seed": str(seed), "seeds": seeds}
     with stage_run(params, "evaluate", f"evaluate-{name}", tags=tags,
                    log_params={"trials_per_task": params.evaluate.trials_per_task}):
         goals = None
@@ -72,7 +75,7 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
         summary = run_rollouts(params, str(paths.policy_dir(benchmark, backbone, variant)), specs, goals)
         metrics = {
             "backbone": backbone, "policy": variant, "benchmark": benchmark, "source": source, "seed": seed,
-            "uses_goal": uses_goal, "trials_per_task": params.evaluate.trials_per_task,
+            "uses_goal": uses_goal, "seeds": seeds, "trials_per_task": params.evaluate.trials_per_task,
             "wall_seconds": time.perf_counter() - started,
             "settings": {s: setting_metrics([r for r in summary["records"] if r["setting"] == s], s)
                          for s in settings},

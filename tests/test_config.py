@@ -68,6 +68,27 @@ def test_a_benchmark_may_narrow_the_evaluation_settings():
         validate_params(raw)
 
 
+def test_demo_looks_default_to_the_dataset_setting_and_shares_are_checked():
+    raw = copy.deepcopy(RAW)
+    raw["benchmarks"]["metaworld"].pop("demo_settings", None)
+    params = validate_params(raw)
+    assert params.demo_settings_of("metaworld") == {params.dataset.setting: 1.0}
+    raw["benchmarks"]["metaworld"]["demo_settings"] = {"visual_matching": 0.5, "variant_aggregation": 0.25}
+    with pytest.raises(ConfigError, match=r"benchmarks\.metaworld\.demo_settings.*sum to 1"):
+        validate_params(raw)
+
+
+def test_validation_seeds_are_apart_from_the_evaluation_seeds():
+    params = load_params(ROOT / "params.yaml")
+    assert params.seed_offset_of("evaluation") == params.evaluate.seed_offset
+    assert params.seed_offset_of("validation") == params.evaluate.validation_seed_offset != params.evaluate.seed_offset
+    with pytest.raises(ValueError, match="unknown seed range"):
+        params.seed_offset_of("test")
+    raw = deep_merge(RAW, {"evaluate": {"validation_seed_offset": RAW["evaluate"]["seed_offset"] + 1}})
+    with pytest.raises(ConfigError, match=r"evaluate\.validation_seed_offset: .*overlap"):
+        validate_params(raw)
+
+
 def test_benchmark_names_are_checked():
     raw = deep_merge(RAW, {"benchmarks": {"tabletop": RAW["benchmarks"]["tabletop"], "simpler": {
         "task_families": ["x"], "episodes_per_task": 2}}})

@@ -8,7 +8,7 @@ import pytest
 
 from gift_core.data.dataset import DatasetError, load_episodes, write_dataset
 from gift_core.data.episodes import Episode
-from gift_core.data.record import record_demos
+from gift_core.data.record import MAX_ATTEMPTS_FACTOR, demo_counts, record_demos
 from gift_core.data.split import read_manifest, split_episodes, write_split
 from gift_core.editor.data import load_triples
 from gift_core.sim.registry import get_benchmark
@@ -43,6 +43,19 @@ def test_dataset_round_trip(demos, tmp_path):
 def test_demos_end_on_success_frame(demos):
     assert all(e.success for e in demos)
     assert {e.task for e in demos} == {"pick", "drawer"}
+
+
+def test_demos_split_over_looks_without_sharing_a_scene():
+    assert demo_counts({"visual_matching": 0.5, "variant_aggregation": 0.5}, 5) == {
+        "visual_matching": 3, "variant_aggregation": 2}
+    assert demo_counts({"visual_matching": 1.0}, 4) == {"visual_matching": 4}
+    shares = {"visual_matching": 0.5, "variant_aggregation": 0.5}
+    mixed = list(record_demos("tabletop", ["pick"], setting=shares, episodes_per_task=2, image_size=64, seed=0))
+    varied = next(record_demos("tabletop", ["pick"], setting="variant_aggregation", episodes_per_task=1,
+                               image_size=64, seed=MAX_ATTEMPTS_FACTOR * 2))
+    assert [e.seed for e in mixed] == [0, varied.seed]     # the second look's seeds start past the first's
+    np.testing.assert_array_equal(mixed[1].images, varied.images)
+    assert not np.array_equal(mixed[0].images[0], mixed[1].images[0])
 
 
 def test_unknown_task_family_lists_valid_ones(tmp_path):

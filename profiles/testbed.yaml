@@ -1,0 +1,13 @@
+# Overlay on params.yaml: the testbed experiments of TESTBED.md (one backbone, tabletop only, base policies
+# scored on the validation seeds: scripts/testbed.sh). Not a pipeline profile.
+profile: testbed
+benchmarks:                     # replaces the default's
+  tabletop:
+    task_families: [pick, move_near, drawer, stack]
+    episodes_per_task: 30
+backbones: [mini-cogact]
+evaluate:
+  benchmarks: [tabletop]
+  trials_per_task: 12
+ablations:
+  benchmark: tabletop
