@@ -36,7 +36,13 @@ pretrain:
   checkpoint_every: 500
 
 finetune:
-  epochs: 1
+  epochs: 1                  # replaced by steps when steps is set
+  # Budget in optimiser steps, on one principle: the same per-parameter Adam travel (lr x steps) as the
+  # paper's single epoch. Adam moves a parameter by about lr per step, so lr x steps bounds how far the
+  # zero-initialised injection can grow: the paper's epoch of Fractal (3.8M frames at batch 256, ~14.8k
+  # steps) at lr 1e-5 gives 0.15; here 1500 steps at lr 1e-4. One tabletop epoch is only ~100 steps.
+  # GIFT and the no-goal baseline share this section, so they get the same budget.
+  steps: 1500
   batch_size: 32
   lr: 1.0e-4
   checkpoint_every: 100
@@ -98,6 +104,7 @@ evaluate:
   settings: [visual_matching, variant_aggregation]
   trials_per_task: 12
   seed_offset: 100000
+  validation_seed_offset: 200000    # recipes are chosen on these seeds (run-stage evaluate --seeds validation)
   workers: 2
   policies: [base, gift, baseline]   # main results per backbone; base = the pretrained policy
   # Goals for the main results (at goals.seed). The embedded editor is a tiny stand-in, so the main table

@@ -7,7 +7,7 @@ benchmarks:
     task_families: [pick, move_near, drawer, put_in_drawer, stack, put_on, put_in_basket]
     episodes_per_task: 1000
 pretrain: {epochs: 1, batch_size: 256, lr: 1.0e-5}     # public checkpoints stand here at paper scale
-finetune: {epochs: 1, batch_size: 256, lr: 1.0e-5, schedule: constant}
+finetune: {epochs: 1, steps: null, batch_size: 256, lr: 1.0e-5, schedule: constant}   # one epoch, as the paper
 editor:
   base: black-forest-labs/FLUX.1-Fill-dev
   resolution: 512

@@ -3,7 +3,7 @@ profile: smoke
 benchmarks:                     # replaces the default's (tabletop only: Meta-World has tests of its own)
   tabletop: {task_families: [pick, drawer], episodes_per_task: 6}
 pretrain: {epochs: 3, batch_size: 32}
-finetune: {batch_size: 16}
+finetune: {batch_size: 16, steps: null}   # one epoch: the suite stays fast
 backbones: [mini-cogact]
 editor:
   resolution: 32

@@ -24,6 +24,7 @@ def test_every_profile_validates(profile):
 def test_paper_profile_is_paper_scale():
     params = load_params(ROOT / "params.yaml", "paper")
     assert params.finetune.batch_size == 256 and params.finetune.lr == 1e-5 and params.finetune.epochs == 1
+    assert params.finetune.steps is None   # one epoch, not the embedded step budget
     assert params.editor.steps == 20 and params.editor.base == "black-forest-labs/FLUX.1-Fill-dev"
 
 

@@ -80,6 +80,12 @@ def test_finetune_changes_only_the_gift_groups(variant, data, base_dir, tmp_path
     assert load_policy(tmp_path).config.goal == variant.goal
 
 
+def test_a_step_budget_replaces_the_epochs(data, base_dir, tmp_path):
+    result = finetune(base_dir, GIFT, *data, TrainParams(epochs=1, batch_size=8, lr=1e-3, steps=9), tmp_path,
+                      progress=False)
+    assert result.finished and result.steps == result.total_steps == 9 and result.steps_per_epoch == 6
+
+
 def test_interrupted_finetune_resumes_to_the_same_weights(data, base_dir, tmp_path):
     params = TrainParams(epochs=2, batch_size=8, lr=1e-3, checkpoint_every=100)
     finetune(base_dir, GIFT, *data, params, tmp_path / "straight", seed=3, progress=False)
