@@ -2,7 +2,7 @@
 by MiniLM. Training runs on these (F_t for frame t; F_g = the features of the episode's last frame).
 
 On disk (paths.features_dir): one `features.safetensors` holding
-  image_features (N_frames, 1280, 4, 4) float16, episode_starts (E,), episode_lengths (E,),
+  image_features (N_frames, *FEATURE_SHAPE) float16, episode_starts (E,), episode_lengths (E,),
   text_embeddings (U, 384), instruction_ids (E,), with the instructions as JSON metadata.
 """
 
@@ -26,7 +26,7 @@ FEATURES_FILE = "features.safetensors"
 
 @dataclass
 class FeatureCache:
-    image_features: torch.Tensor      # (N_frames, 1280, 4, 4), all episodes' frames concatenated
+    image_features: torch.Tensor      # (N_frames, *FEATURE_SHAPE), all episodes' frames concatenated
     episode_starts: torch.Tensor      # (E,) index of each episode's first frame
     episode_lengths: torch.Tensor     # (E,)
     text_embeddings: torch.Tensor     # (U, 384), one row per distinct instruction

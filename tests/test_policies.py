@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from gift_core.encoders import FEATURE_SHAPE, encode_images, encode_texts, image_encoder
+from gift_core.encoders import (FEATURE_BLOCKS, FEATURE_SHAPE, encode_images, encode_texts, image_encoder,
+                                mobilenet_weights_path)
 from gift_core.policies import POLICIES, load_policy, make_policy
 from gift_core.policies.openvla import ActionTokenizer
 from policy_data import SMALL, constructed_episodes, random_inputs
@@ -17,11 +18,13 @@ FAMILIES = sorted(POLICIES)
 def test_image_encoder_is_pretrained_mobilenet_v2():
     encoder = image_encoder()
     assert not any(p.requires_grad for p in encoder.parameters())
-    assert sum(p.numel() for p in encoder.features.parameters()) == 2_223_872  # MobileNetV2 features
+    assert len(encoder.features) == FEATURE_BLOCKS   # the first blocks of MobileNetV2's features, ImageNet weights
+    pretrained = torch.load(mobilenet_weights_path(), map_location="cpu", weights_only=True)
+    assert all(torch.equal(v, pretrained[f"features.{k}"]) for k, v in encoder.features.state_dict().items())
     images = constructed_episodes(n=1, length=2)[0].images
     features = encode_images(images)
     assert features.shape == (2, *FEATURE_SHAPE)
-    assert features.min() >= 0 and features.max() <= 6  # ReLU6 output of the pretrained net
+    assert torch.isfinite(features).all() and features.std() > 0
     assert encode_images(images[:, ::2, ::2]).shape == (2, *FEATURE_SHAPE)  # other sizes are resized
 
 

@@ -2,8 +2,8 @@
 
 A policy is a config dataclass plus a module (LeRobot habit). The body is:
 
-    F_t  = ImageEncoder(o_t)                      frozen MobileNetV2, (1280, 4, 4), shared by all families
-    E_t  = Proj_o(F_t)   [+ GoalInjector(...)]     1x1-conv projection to 16 image tokens
+    F_t  = ImageEncoder(o_t)                      frozen MobileNetV2, FEATURE_SHAPE (96, 8, 8), shared by all families
+    E_t  = Proj_o(F_t)   [+ GoalInjector(...)]     1x1-conv projection to 64 image tokens
     ctx  = Trunk([E_t tokens, text, state, queries])   small transformer: the "VLM" stand-in
     a    = ActionHead(ctx)                        family-specific: bins / diffusion / flow matching
 
@@ -174,7 +174,7 @@ class MiniVLA(nn.Module):
     # ---- forward ------------------------------------------------------------------------------------
     def encode_context(self, f_t: torch.Tensor, text: torch.Tensor, state: torch.Tensor,
                        f_g: torch.Tensor | None = None) -> torch.Tensor:
-        """Trunk outputs (B, N, D) from F_t (B, 1280, 4, 4), text (B, 384), raw state (B, S), F_g or None."""
+        """Trunk outputs (B, N, D) from F_t (B, *FEATURE_SHAPE), text (B, 384), raw state (B, S), F_g or None."""
         f_t = f_t.float()
         embedding = self.proj_o(f_t)
         if self.injector is not None:
