@@ -22,10 +22,12 @@ from gift_core.policies.base import MiniVLA, PolicyConfig, timestep_embedding
 @dataclass
 class MiniCogACTConfig(PolicyConfig):
     type: ClassVar[str] = "mini-cogact"
+    dim: int = 128                      # a wider, deeper trunk and a smaller head: the head is 16% of the
+    depth: int = 3                      # from-scratch parameters instead of 80% (TESTBED.md, E3)
     chunk_size: int = 8
     n_action_steps: int = 4
-    head_dim: int = 256
-    head_depth: int = 3
+    head_dim: int = 128
+    head_depth: int = 2
     num_train_timesteps: int = 100
     num_inference_steps: int = 10
     repeated_diffusion_steps: int = 4   # noise draws per sample and step (CogACT's trick: the trunk runs once)
