@@ -11,6 +11,7 @@ benchmarks:
   tabletop:                  # 4 of the 7 families, as SIMPLER's 4 tasks per robot (all 7: profiles/paper.yaml)
     task_families: [pick, move_near, drawer, stack]
     episodes_per_task: 30
+    demo_settings: {visual_matching: 0.5, variant_aggregation: 0.5}   # varied looks, as real datasets (TESTBED.md)
   metaworld:
     task_families: [reach-v3, button-press-topdown-v3, drawer-open-v3, push-v3]
     episodes_per_task: 12
@@ -34,7 +35,13 @@ pretrain:
   checkpoint_every: 500
 
 finetune:
-  epochs: 1
+  epochs: 1                  # replaced by steps when steps is set
+  # Budget in optimiser steps, on one principle: the same per-parameter Adam travel (lr x steps) as the
+  # paper's single epoch. Adam moves a parameter by about lr per step, so lr x steps bounds how far the
+  # zero-initialised injection can grow: the paper's epoch of Fractal (3.8M frames at batch 256, ~14.8k
+  # steps) at lr 1e-5 gives 0.15; here 1500 steps at lr 1e-4. One tabletop epoch is only ~100 steps.
+  # GIFT and the no-goal baseline share this section, so they get the same budget.
+  steps: 1500
   batch_size: 32
   lr: 1.0e-4
   checkpoint_every: 100
@@ -95,6 +102,7 @@ evaluate:
   settings: [visual_matching, variant_aggregation]
   trials_per_task: 48         # 4x the 12 of f23bc03 (issue #14); see the README on what it costs
   seed_offset: 100000
+  validation_seed_offset: 200000    # recipes are chosen on these seeds (run-stage evaluate --seeds validation)
   workers: 2                  # rollout / goal shards: one per core
   envs_per_worker: 8          # episodes each worker steps in lockstep (speed only, not a DVC param)
   policies: [base, gift, baseline]   # main results per backbone; base = the pretrained policy

@@ -2,7 +2,7 @@
 by MiniLM. Training runs on these (F_t for frame t; F_g = the features of the episode's last frame).
 
 On disk (paths.features_dir): one `features.safetensors` holding
-  image_features (N_frames, 1280, 4, 4) float16, episode_starts (E,), episode_lengths (E,),
+  image_features (N_frames, *FEATURE_SHAPE) float16, episode_starts (E,), episode_lengths (E,),
   text_embeddings (U, 384), instruction_ids (E,), with the instructions as JSON metadata.
 """
 
@@ -18,15 +18,15 @@ from safetensors.torch import load_file, save_file
 from tqdm.auto import tqdm
 
 from gift_core.data.episodes import Episode
-from gift_core.encoders import encode_images, encode_texts
 from gift_core.atomic import write_file
+from gift_core.encoders import FEATURE_SHAPE, encode_images, encode_texts
 
 FEATURES_FILE = "features.safetensors"
 
 
 @dataclass
 class FeatureCache:
-    image_features: torch.Tensor      # (N_frames, 1280, 4, 4), all episodes' frames concatenated
+    image_features: torch.Tensor      # (N_frames, *FEATURE_SHAPE), all episodes' frames concatenated
     episode_starts: torch.Tensor      # (E,) index of each episode's first frame
     episode_lengths: torch.Tensor     # (E,)
     text_embeddings: torch.Tensor     # (U, 384), one row per distinct instruction
@@ -58,7 +58,7 @@ def encode_episodes(episodes: list[Episode], batch_size: int = 64, dtype: torch.
         raise ValueError("encode_episodes: no episodes given")
     lengths = torch.tensor([len(e) for e in episodes])
     starts = torch.cumsum(lengths, 0) - lengths
-    features = torch.empty(int(lengths.sum()), 1280, 4, 4, dtype=dtype)
+    features = torch.empty(int(lengths.sum()), *FEATURE_SHAPE, dtype=dtype)
     for episode, start in zip(tqdm(episodes, desc="encode frames", disable=not progress), starts.tolist()):
         features[start:start + len(episode)] = encode_images(episode.images, batch_size).to(dtype)
     instructions = sorted({e.instruction for e in episodes})
