@@ -11,7 +11,7 @@ benchmarks:
   tabletop:                  # 4 of the 7 families, as SIMPLER's 4 tasks per robot (all 7: profiles/paper.yaml)
     task_families: [pick, move_near, drawer, stack]
     episodes_per_task: 30
-    demo_settings: {visual_matching: 0.5, variant_aggregation: 0.5}   # varied looks, as real datasets (TESTBED.md)
+    demo_settings: {visual_matching: 0.5, variant_aggregation: 0.5}   # varied looks, as real datasets (docs/testbed.md)
   metaworld:
     task_families: [reach-v3, button-press-topdown-v3, drawer-open-v3, push-v3]
     episodes_per_task: 12

@@ -1,4 +1,4 @@
-# Overlay on params.yaml: the testbed experiments of TESTBED.md (one backbone, tabletop only, base policies
+# Overlay on params.yaml: the testbed experiments of docs/testbed.md (one backbone, tabletop only, base policies
 # scored on the validation seeds: scripts/testbed.sh). Not a pipeline profile.
 profile: testbed
 benchmarks:                     # replaces the default's

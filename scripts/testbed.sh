@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# One testbed experiment (TESTBED.md): record demos, split, cache features, pretrain one backbone, and score
+# One testbed experiment (docs/testbed.md): record demos, split, cache features, pretrain one backbone, and score
 # the base policy on the VALIDATION seeds (evaluate.validation_seed_offset), never the evaluation seeds.
 # Usage: scripts/testbed.sh [PROFILE] [BACKBONE]   (default: testbed mini-cogact); run it in a scratch copy.
 set -euo pipefail

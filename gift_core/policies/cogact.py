@@ -23,7 +23,7 @@ from gift_core.policies.base import MiniVLA, PolicyConfig, initial_noise, timest
 class MiniCogACTConfig(PolicyConfig):
     type: ClassVar[str] = "mini-cogact"
     dim: int = 128                      # a wider, deeper trunk and a smaller head: the head is 16% of the
-    depth: int = 3                      # from-scratch parameters instead of 80% (TESTBED.md, E3)
+    depth: int = 3                      # from-scratch parameters instead of 80% (docs/testbed.md, E3)
     chunk_size: int = 8
     n_action_steps: int = 4
     head_dim: int = 128
