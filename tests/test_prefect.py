@@ -17,7 +17,7 @@ from prefect.settings import PREFECT_API_URL, temporary_settings
 
 from tasks.prefect_server import free_port, start_server, wait_for_server
 from tasks.stage_flows import exported_flow_run
-from test_pipeline import _copy_checkout
+from smoke_repo import copy_checkout
 
 ROOT = Path(__file__).resolve().parent.parent
 # one server start, a served deployment and a stage process (torch imports): 50-85 s on 2 busy cores
@@ -51,7 +51,7 @@ def stage_env(api_url: str) -> dict:
 def test_readme_deployment_command_works_in_a_fresh_shell(api_url, tmp_path):
     command = re.search(r"^(prefect deployment run 'gift-ablation/injection')\s", README, re.M).group(1)
     clone = tmp_path / "clone"
-    _copy_checkout(clone)
+    copy_checkout(clone)
     serving = subprocess.Popen([sys.executable, "-m", "flows.serve", "--no-server"], cwd=clone,
                                env={**stage_env(api_url), "PYTHONPATH": str(clone)},
                                stdout=open(tmp_path / "serve.log", "w"), stderr=subprocess.STDOUT)
