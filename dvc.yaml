@@ -275,7 +275,7 @@ stages:
       - evaluate.seed_offset
       - benchmarks.${item.benchmark}
       - dataset.image_size
-    metrics:
+    outs:
       - metrics/evaluate/${item.backbone}-gift-${item.benchmark}-${item.source}-${goals.seed}.json: {cache: false}
 
   # goal information: held-out action error of the GIFT policy with true / shuffled / no-information goals
@@ -293,7 +293,7 @@ stages:
       - tasks/goal_info.py
     params:
       - seed
-    metrics:
+    outs:
       - metrics/goal_info/${item.benchmark}-${item.backbone}.json: {cache: false}
 
   # injection and modality ablations: the extra variants on one backbone, benchmark and setting

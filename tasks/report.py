@@ -66,7 +66,7 @@ def write_summary(params: Params) -> list[Path]:
                                 if (key := (backbone, policy, benchmark, setting, source, seed)) in runs}
                        for policy in params.evaluate.policies}
             path = SUMMARY / f"{benchmark}-{backbone}.json"
-            path.write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
+            write_file(path, json.dumps(summary, indent=1, sort_keys=True) + "\n")
             written.append(path)
     return written
 

@@ -34,7 +34,8 @@ for benchmark in params.evaluate.benchmarks:
             path = Path("metrics/evaluate") / (evaluation_name(backbone, policy, benchmark, source, seed) + ".json")
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps({"backbone": backbone, "policy": policy, "benchmark": benchmark,
-                                        "source": source, "seed": seed, "settings": settings}))
+                                        "source": source, "seed": seed, "trials_per_task": trials,
+                                        "settings": settings}))
 write_summary(params)
 """
 

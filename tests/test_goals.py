@@ -227,3 +227,30 @@ def test_seconds_per_goal_is_stored_with_each_entry_and_read_back_on_hits(tmp_pa
     first = seconds_per_goal(index.values(), tmp_path)
     again, stats = generate_goals(episodes, source, 42, tmp_path, progress=False, gt_goals=gt)
     assert stats["hits"] == 5 and seconds_per_goal(again.values(), tmp_path) == first
+
+
+def test_a_model_file_is_identified_by_its_tensors_not_its_header_order(tmp_path):
+    """safetensors writes metadata in hash-map order: the same LoRA saved by two processes differs in bytes
+    (seen in the kill test), which must not change the goal cache key."""
+    import struct
+
+    import torch
+    from safetensors.torch import save_file
+
+    from gift_core.editor.io import file_sha256
+
+    tensors = {"a": torch.arange(6.0).reshape(2, 3), "b": torch.ones(4)}
+    save_file(tensors, tmp_path / "one.safetensors", metadata={"format": "pt", "x": "1"})
+    raw = (tmp_path / "one.safetensors").read_bytes()
+    size = struct.unpack("<Q", raw[:8])[0]
+    header = json.loads(raw[8:8 + size])
+    reordered = json.dumps({"__metadata__": {"x": "1", "format": "pt"},
+                                   **{k: v for k, v in header.items() if k != "__metadata__"}}, separators=(",", ":")).encode()
+    assert len(reordered) <= size
+    reordered += b" " * (size - len(reordered))      # same header length, so the data offsets hold
+    (tmp_path / "two.safetensors").write_bytes(raw[:8] + reordered + raw[8 + size:])
+    assert (tmp_path / "one.safetensors").read_bytes() != (tmp_path / "two.safetensors").read_bytes()
+    assert file_sha256(tmp_path / "one.safetensors") == file_sha256(tmp_path / "two.safetensors")
+    tensors["b"][0] = 2.0
+    save_file(tensors, tmp_path / "three.safetensors", metadata={"format": "pt", "x": "1"})
+    assert file_sha256(tmp_path / "three.safetensors") != file_sha256(tmp_path / "one.safetensors")

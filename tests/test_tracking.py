@@ -38,6 +38,7 @@ def clone(tmp_path, monkeypatch):
     root.mkdir()
     shutil.copy(ROOT / "params.yaml", root / "params.yaml")
     monkeypatch.chdir(root)
+    forget_store()   # an earlier in-process stage (another test) may have left its clone's store cached
     yield root
     forget_store()
     mlflow.set_tracking_uri(None)

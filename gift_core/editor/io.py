@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import json
 from importlib import metadata
 from pathlib import Path
 
@@ -37,8 +38,13 @@ def versions(*distributions: str) -> dict[str, str | None]:
 
 
 def file_sha256(path: Path) -> str:
+    """sha256 of a file's content; a .safetensors file's header is hashed with sorted keys, because
+    safetensors writes its metadata in hash-map order (the same tensors saved twice differ in bytes)."""
     digest = hashlib.sha256()
     with open(path, "rb") as handle:
+        if Path(path).suffix == ".safetensors":
+            size = int.from_bytes(handle.read(8), "little")
+            digest.update(json.dumps(json.loads(handle.read(size)), sort_keys=True).encode())
         for chunk in iter(lambda: handle.read(1 << 20), b""):
             digest.update(chunk)
     return digest.hexdigest()
