@@ -239,18 +239,23 @@ def test_a_model_file_is_identified_by_its_tensors_not_its_header_order(tmp_path
 
     from gift_core.editor.io import file_sha256
 
-    tensors = {"a": torch.arange(6.0).reshape(2, 3), "b": torch.ones(4)}
-    save_file(tensors, tmp_path / "one.safetensors", metadata={"format": "pt", "x": "1"})
-    raw = (tmp_path / "one.safetensors").read_bytes()
+    save_file({"a": torch.arange(6.0).reshape(2, 3)}, tmp_path / "saved.safetensors", metadata={"format": "pt"})
+    raw = (tmp_path / "saved.safetensors").read_bytes()
     size = struct.unpack("<Q", raw[:8])[0]
-    header = json.loads(raw[8:8 + size])
-    reordered = json.dumps({"__metadata__": {"x": "1", "format": "pt"},
-                                   **{k: v for k, v in header.items() if k != "__metadata__"}}, separators=(",", ":")).encode()
-    assert len(reordered) <= size
-    reordered += b" " * (size - len(reordered))      # same header length, so the data offsets hold
-    (tmp_path / "two.safetensors").write_bytes(raw[:8] + reordered + raw[8 + size:])
-    assert (tmp_path / "one.safetensors").read_bytes() != (tmp_path / "two.safetensors").read_bytes()
-    assert file_sha256(tmp_path / "one.safetensors") == file_sha256(tmp_path / "two.safetensors")
-    tensors["b"][0] = 2.0
-    save_file(tensors, tmp_path / "three.safetensors", metadata={"format": "pt", "x": "1"})
-    assert file_sha256(tmp_path / "three.safetensors") != file_sha256(tmp_path / "one.safetensors")
+    tensors = {k: v for k, v in json.loads(raw[8:8 + size]).items() if k != "__metadata__"}
+
+    def with_metadata(name: str, metadata: dict, data: bytes) -> Path:
+        header = json.dumps({"__metadata__": metadata, **tensors}, separators=(",", ":")).encode()
+        header += b" " * (-len(header) % 8)
+        (tmp_path / name).write_bytes(struct.pack("<Q", len(header)) + header + data)
+        return tmp_path / name
+
+    data = raw[8 + size:]
+    one = with_metadata("one.safetensors", {"format": "pt", "x": "1"}, data)
+    two = with_metadata("two.safetensors", {"x": "1", "format": "pt"}, data)
+    other = with_metadata("other.safetensors", {"format": "pt", "x": "1"}, data[:-4] + b"\0\0\0\0")
+    assert one.read_bytes() != two.read_bytes()
+    assert file_sha256(one) == file_sha256(two)
+    assert file_sha256(other) != file_sha256(one)
+    (tmp_path / "not-really.safetensors").write_bytes(b"\xff" * 16)   # not a safetensors file: its bytes
+    assert file_sha256(tmp_path / "not-really.safetensors") != file_sha256(one)

@@ -42,12 +42,23 @@ def file_sha256(path: Path) -> str:
     safetensors writes its metadata in hash-map order (the same tensors saved twice differ in bytes)."""
     digest = hashlib.sha256()
     with open(path, "rb") as handle:
-        if Path(path).suffix == ".safetensors":
-            size = int.from_bytes(handle.read(8), "little")
-            digest.update(json.dumps(json.loads(handle.read(size)), sort_keys=True).encode())
+        if Path(path).suffix == ".safetensors" and (header := _safetensors_header(handle, Path(path))) is not None:
+            digest.update(json.dumps(header, sort_keys=True).encode())
         for chunk in iter(lambda: handle.read(1 << 20), b""):
             digest.update(chunk)
     return digest.hexdigest()
+
+
+def _safetensors_header(handle, path: Path) -> dict | None:
+    """The parsed header, the handle left at the tensor data; None (handle rewound) if it is not one."""
+    size = int.from_bytes(handle.read(8), "little")
+    try:
+        if 8 + size > path.stat().st_size:
+            raise ValueError("header longer than the file")
+        return json.loads(handle.read(size))
+    except ValueError:
+        handle.seek(0)
+        return None
 
 
 def folder_sha256(folder: Path) -> str:
