@@ -340,8 +340,9 @@ def bar_chart(table: Table, path: Path) -> Path | None:
                 low, high = (value.low, value.high) if isinstance(value, Interval) else (estimate, estimate)
                 xs.append(j + (i - (len(series) - 1) / 2) * width)
                 heights.append(table.scale * estimate)
-                errors[0].append(table.scale * (estimate - low))
-                errors[1].append(table.scale * (high - estimate))
+                # a bootstrap percentile bound can sit a rounding error past the estimate
+                errors[0].append(table.scale * max(estimate - low, 0.0))
+                errors[1].append(table.scale * max(high - estimate, 0.0))
             has_interval = any(isinstance(bars.get(name), Interval) for bars in groups.values())
             ax.bar(xs, heights, width, color=colours[name], yerr=errors if has_interval else None, capsize=2,
                    error_kw={"elinewidth": 0.8}, label=name)

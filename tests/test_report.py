@@ -151,3 +151,13 @@ def test_figures_have_intervals_and_svg(runs, tmp_path):
     png = report.bar_chart(table, tmp_path / "figures" / "main_tabletop.png")
     assert png.stat().st_size > 1000 and png.with_suffix(".svg").stat().st_size > 1000
     assert "<svg" in png.with_suffix(".svg").read_text()
+
+
+def test_figure_takes_a_bound_a_rounding_error_past_its_estimate(tmp_path):
+    """A bootstrap percentile bound can sit a float rounding past the point estimate (seen in a real run:
+    matplotlib refused the negative error bar and the report stage failed)."""
+    from gift_core.stats import Interval
+
+    table = report.Table(name="t", title="t", header=["x"], rows=[["1"]],
+                         chart={"VM Avg.": {"mini-cogact": {"base": Interval(0.140625, 0.1406250000001, 0.19)}}})
+    assert report.bar_chart(table, tmp_path / "t.png").exists()
