@@ -171,10 +171,10 @@ def main_results(runs: dict, backbones: list[str], policies: list[str], benchmar
 
 
 def _series(policy: str, source: str) -> str:
-    """A policy's name in tables and legends: base, 1 epoch (no goal), GIFT (GT goals), GIFT (Ours goals)."""
+    """A policy's name in tables and legends: base, the no-goal fine-tune (same budget as GIFT), GIFT (GT goals)."""
     if policy == "gift":
         return {"ours": "GIFT (editor goals)", "gt": "GIFT (GT goals)"}.get(source, f"GIFT ({source} goals)")
-    return {"base": "base", "baseline": "1 epoch (no goal)"}.get(policy, policy)
+    return {"base": "base", "baseline": "fine-tune, no goal"}.get(policy, policy)
 
 
 def _abbrev(setting: str) -> str:

@@ -76,13 +76,13 @@ def test_main_table_shows_wilson_per_task_and_bootstrap_averages(runs):
     # the editor's goals beside the GT upper bound, both settings, and the paired differences
     labels = [row[1] for row in table.rows if row[0] == "VA"]
     assert labels[:4] == ["mini-cogact", "mini-cogact+GIFT (editor goals)", "mini-cogact+GIFT (GT goals)",
-                          "mini-cogact+1 epoch (no goal)"]
+                          "mini-cogact+fine-tune, no goal"]
     diff = _cells(table, "Δ mini-cogact: GIFT (GT goals) − base")
     base = runs[("mini-cogact", "base", "tabletop", "visual_matching", "gt", 42)]
     paired = stats.paired_outcomes([gift["episodes"], base["episodes"]], "visual_matching", TASKS)
     assert diff[-1] == stats.difference_interval(paired, 0, 1).percent(signed=True)
     assert diff[-1].startswith("+")
-    assert "Δ mini-cogact: GIFT (editor goals) − 1 epoch (no goal)" in labels
+    assert "Δ mini-cogact: GIFT (editor goals) − fine-tune, no goal" in labels
     assert "Wilson" in table.markdown() and "paired bootstrap" in table.markdown()
 
 
@@ -147,7 +147,7 @@ def test_figures_have_intervals_and_svg(runs, tmp_path):
                                 TASKS, "gt", 42)
     assert list(table.chart) == [f"{s} {t}" for s in ("VM", "VA") for t in TASKS + ["Avg."]]
     assert set(table.chart["VM pick"]["mini-cogact"]) == {"base", "GIFT (editor goals)", "GIFT (GT goals)",
-                                                          "1 epoch (no goal)"}
+                                                          "fine-tune, no goal"}
     png = report.bar_chart(table, tmp_path / "figures" / "main_tabletop.png")
     assert png.stat().st_size > 1000 and png.with_suffix(".svg").stat().st_size > 1000
     assert "<svg" in png.with_suffix(".svg").read_text()
