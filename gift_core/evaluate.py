@@ -164,7 +164,7 @@ def rollout_episodes(policy, specs: list[EpisodeSpec], goals: Mapping[str, np.nd
 
 def _run_wave(policy, envs: list, specs: list[EpisodeSpec], goal_images: list, max_steps: int | None) -> list[EpisodeResult]:
     n = len(specs)
-    env_seconds, policy_seconds = [0.0] * n, [0.0] * n
+    env_seconds = [0.0] * n
     observations, instructions = [], []
     for i, (env, spec) in enumerate(zip(envs, specs)):
         start = time.perf_counter()
