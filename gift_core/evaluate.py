@@ -13,8 +13,6 @@ seeded by its seed, so the records equal those of `rollout`, the one-episode-at-
 
 from __future__ import annotations
 
-import functools
-import inspect
 import multiprocessing
 import os
 import time
@@ -28,7 +26,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from tqdm.auto import tqdm
 
-from gift_core.sim.base import SETTINGS, EpisodeSpec
+from gift_core.sim.base import SETTINGS, EpisodeSpec, env_step
 from gift_core.sim.registry import check_tasks, get_benchmark, make_env
 
 if TYPE_CHECKING:   # torch and the policies load in the rollout workers only: the stage process just schedules
@@ -106,16 +104,6 @@ class OneAtATime:
 def batched(policy):
     """(policy with the batched interface, episodes per wave): the policy itself if it has act_batch."""
     return (policy, None) if hasattr(policy, "act_batch") else (OneAtATime(policy), 1)
-
-
-@functools.lru_cache(maxsize=None)
-def _skips_render(env_class: type) -> bool:
-    return "render" in inspect.signature(env_class.step).parameters
-
-
-def env_step(env, action, render: bool):
-    """env.step, leaving the frame unrendered where the env allows it and the policy will not read it."""
-    return env.step(action) if render or not _skips_render(type(env)) else env.step(action, render=False)
 
 
 def warm_up(policy, env, spec: EpisodeSpec, goal_image: np.ndarray | None) -> float:

@@ -18,7 +18,7 @@ from gift_core.editor.sources import SourceContext, blur_noise, build_source, ed
 from gift_core.goals import (GoalCache, GoalRequest, cache_key, episode_requests, generate_goals, load_goals,
                              save_goal_index, seconds_per_goal)
 from gift_core.sim.base import EpisodeSpec
-from gift_core.sim.rollout import run_expert
+from gift_core.sim.rollout import expert_goal_images, run_expert
 from editor_helpers import scene, tiny_params, write_many
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -122,6 +122,16 @@ def test_gt_and_other_task_sources_on_the_tabletop_sim(tmp_path):
     (goal,) = other.generate([GoalRequest(spec, episode[1], episode[2], 7)])
     assert goal.shape == (64, 64, 3) and not np.array_equal(goal, expert.goal_image)
     assert json.loads((tmp_path / "gt.json").read_text()) == index
+
+
+def test_expert_goal_images_equal_each_expert_rollouts_last_frame():
+    """Shared envs and frames drawn only at the end give run_expert's terminal frame, byte for byte."""
+    specs = [EpisodeSpec("tabletop", "drawer", setting, seed) for setting in ("visual_matching", "variant_aggregation")
+             for seed in (5, 6)] + [EpisodeSpec("metaworld", "reach-v3", "visual_matching", seed) for seed in (1, 2)]
+    goals = expert_goal_images(specs, 48)
+    for spec, goal in zip(specs, goals):
+        np.testing.assert_array_equal(goal, run_expert(spec, 48).goal_image, err_msg=spec.key)
+    assert not np.array_equal(goals[0], goals[1])
 
 
 # Edits that change the goals but not the params (the issue measured up to 3, 6 and 24 grey levels for the

@@ -25,7 +25,7 @@ from gift_core.config import EditorParams
 from gift_core.editor.io import code_digest, file_sha256, folder_sha256, versions
 from gift_core.goals import GoalRequest
 from gift_core.sim.registry import get_benchmark
-from gift_core.sim.rollout import run_expert
+from gift_core.sim.rollout import expert_goal_images
 
 BLUR_RADIUS_FRACTION = 1 / 32   # Gaussian blur radius, as a fraction of the image side
 NOISE_STD = 40.0                # additive Gaussian noise on uint8 values
@@ -163,10 +163,11 @@ class SusieSource(GoalSource):
                                     [r.seed for r in requests])
 
 
-def gt_goal(request: GoalRequest) -> np.ndarray:
-    if request.gt_goal is not None:
-        return request.gt_goal
-    return run_expert(request.spec, image_size=request.observation.shape[0]).goal_image
+def gt_goals(requests: list[GoalRequest]) -> list[np.ndarray]:
+    """The known GT goal of each request, else the expert's terminal frame from its spec."""
+    todo = [r for r in requests if r.gt_goal is None]
+    rolled = iter(expert_goal_images([r.spec for r in todo], image_size=todo[0].observation.shape[0]) if todo else [])
+    return [r.gt_goal if r.gt_goal is not None else next(rolled) for r in requests]
 
 
 @register("gt")
@@ -178,7 +179,7 @@ class GTSource(GoalSource):
         return _identity(SIM_CODE)
 
     def generate(self, requests: list[GoalRequest]) -> list[np.ndarray]:
-        return [gt_goal(r) for r in requests]
+        return gt_goals(requests)
 
 
 def blur_noise(image: np.ndarray, seed: int) -> np.ndarray:
@@ -188,14 +189,16 @@ def blur_noise(image: np.ndarray, seed: int) -> np.ndarray:
     return np.clip(blurred + noise, 0, 255).round().astype(np.uint8)
 
 
-def other_task_goal(request: GoalRequest) -> np.ndarray:
+def other_task_goals(requests: list[GoalRequest]) -> list[np.ndarray]:
     """GT goal of the same benchmark, setting and seed in another task family (picked by the item seed)."""
-    spec = request.spec
-    others = [t for t in get_benchmark(spec.benchmark).task_names() if t != spec.task]
-    if not others:
-        raise ValueError(f"benchmark {spec.benchmark!r} has no task other than {spec.task!r}")
-    task = others[np.random.default_rng(request.seed).integers(len(others))]
-    return run_expert(dataclasses.replace(spec, task=task), image_size=request.observation.shape[0]).goal_image
+    specs = []
+    for request in requests:
+        spec = request.spec
+        others = [t for t in get_benchmark(spec.benchmark).task_names() if t != spec.task]
+        if not others:
+            raise ValueError(f"benchmark {spec.benchmark!r} has no task other than {spec.task!r}")
+        specs.append(dataclasses.replace(spec, task=others[np.random.default_rng(request.seed).integers(len(others))]))
+    return expert_goal_images(specs, image_size=requests[0].observation.shape[0])
 
 
 DEGRADED_MODES = ("blur_noise", "other_task")
@@ -213,5 +216,5 @@ class DegradedSource(GoalSource):
 
     def generate(self, requests: list[GoalRequest]) -> list[np.ndarray]:
         if self.mode == "other_task":
-            return [other_task_goal(r) for r in requests]
-        return [blur_noise(gt_goal(r), r.seed) for r in requests]
+            return other_task_goals(requests)
+        return [blur_noise(goal, r.seed) for goal, r in zip(gt_goals(requests), requests)]

@@ -9,12 +9,15 @@ An environment follows gymnasium's API:
 - `info` always has "instruction" (str), "task" (str: the task family or task name) and "success" (bool).
 - `terminated` is True on success; `truncated` is True at `max_episode_steps`.
 - Optionally `step(action, render=False)`: the same step with the camera images left out of `obs`
-  (rollouts skip frames the policy will not read; gift_core.evaluate.env_step).
+  (rollouts skip frames the policy will not read: `env_step`), and then `observation()`: the current
+  observation, images included.
 The same seed gives byte-identical frames and states.
 """
 
 from __future__ import annotations
 
+import functools
+import inspect
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
@@ -60,6 +63,17 @@ def checked_action(action, dtype=np.float32) -> np.ndarray:
     if action.shape != (ACTION_DIM,):
         raise ValueError(f"action must have shape ({ACTION_DIM},), got {action.shape}")
     return np.clip(action, -1.0, 1.0)
+
+
+@functools.lru_cache(maxsize=None)
+def skips_render(env_class: type) -> bool:
+    """Whether the env's step takes `render` (and so it has `observation()`)."""
+    return "render" in inspect.signature(env_class.step).parameters
+
+
+def env_step(env, action, render: bool):
+    """env.step, leaving the frame unrendered where the env allows it and the caller will not read it."""
+    return env.step(action) if render or not skips_render(type(env)) else env.step(action, render=False)
 
 
 class Benchmark(Protocol):

@@ -93,7 +93,8 @@ class MetaWorldEnv(gym.Env):
         self._renderer.update_scene(self._env.data, camera=camera)
         return self._renderer.render()
 
-    def _observation(self, render: bool = True) -> dict:
+    def observation(self, render: bool = True) -> dict:
+        """The current observation; render=False leaves the camera images out (state only)."""
         state = np.zeros(STATE_DIM, np.float32)
         state[:4] = self.raw_obs[:4]
         if not render:
@@ -125,7 +126,7 @@ class MetaWorldEnv(gym.Env):
         self.raw_obs, _ = self._env.reset()
         self._set_look(self.np_random if self.setting == "variant_aggregation" else None)
         self._steps = 0
-        return self._observation(), self._info(False)
+        return self.observation(), self._info(False)
 
     def step(self, action: np.ndarray, render: bool = True) -> tuple[dict, float, bool, bool, dict]:
         """gymnasium's step; render=False leaves the camera images out of the observation (state only)."""
@@ -134,7 +135,7 @@ class MetaWorldEnv(gym.Env):
         self._steps += 1
         success = bool(mw_info["success"])
         truncated = self._steps >= self.max_episode_steps and not success
-        return self._observation(render), float(reward), success, truncated, self._info(success)
+        return self.observation(render), float(reward), success, truncated, self._info(success)
 
     def close(self) -> None:
         self._renderer.close()

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import numpy as np
 from tqdm.auto import tqdm
 
 from gift_core.data.episodes import Episode
-from gift_core.sim.base import EpisodeSpec
+from gift_core.sim.base import EpisodeSpec, env_step, skips_render
 from gift_core.sim.registry import get_benchmark, make_env
 
 
@@ -19,20 +21,48 @@ def first_observation(spec: EpisodeSpec, image_size: int = 128, wrist_camera: bo
         env.close()
 
 
-def first_observations(specs: list[EpisodeSpec], image_size: int = 128, progress: bool = False) -> list[tuple[dict, dict]]:
-    """`first_observation` of every spec, one env per (benchmark, task, setting) reset with each seed."""
+@contextmanager
+def env_pool(image_size: int = 128):
+    """spec -> an env of its (benchmark, task, setting), built on first use and closed on exit."""
     envs: dict[tuple, object] = {}
+
+    def env_for(spec: EpisodeSpec):
+        key = (spec.benchmark, spec.task, spec.setting)
+        if key not in envs:
+            envs[key] = make_env(spec.benchmark, spec.task, spec.setting, image_size)
+        return envs[key]
+
     try:
-        out = []
-        for spec in tqdm(specs, desc="first observations", disable=not progress, leave=False):
-            key = (spec.benchmark, spec.task, spec.setting)
-            if key not in envs:
-                envs[key] = make_env(spec.benchmark, spec.task, spec.setting, image_size)
-            out.append(envs[key].reset(seed=spec.seed))
-        return out
+        yield env_for
     finally:
         for env in envs.values():
             env.close()
+
+
+def first_observations(specs: list[EpisodeSpec], image_size: int = 128, progress: bool = False) -> list[tuple[dict, dict]]:
+    """`first_observation` of every spec, one env per (benchmark, task, setting) reset with each seed."""
+    with env_pool(image_size) as env_for:
+        return [env_for(spec).reset(seed=spec.seed)
+                for spec in tqdm(specs, desc="first observations", disable=not progress, leave=False)]
+
+
+def expert_goal_images(specs: list[EpisodeSpec], image_size: int = 128) -> list[np.ndarray]:
+    """GT goals: the terminal frame of the expert's rollout from each spec (`run_expert(spec).goal_image`).
+    Specs of one (benchmark, task, setting) share an env; where the env can skip rendering, only the
+    terminal frame is drawn (the experts read privileged state, and a frame depends only on its state)."""
+    with env_pool(image_size) as env_for:
+        goals = []
+        for spec in specs:
+            env = env_for(spec)
+            obs, _ = env.reset(seed=spec.seed)
+            expert = get_benchmark(spec.benchmark).expert(env)
+            render = not skips_render(type(env))
+            done = False
+            while not done:
+                obs, _, terminated, truncated, _ = env_step(env, expert(obs), render)
+                done = terminated or truncated
+            goals.append(obs["image"] if render else env.observation()["image"])
+        return goals
 
 
 def run_expert(spec: EpisodeSpec, image_size: int = 128, wrist_camera: bool = False) -> Episode:

@@ -197,13 +197,13 @@ class TabletopEnv(gym.Env):
         mujoco.mj_forward(self.model, self.data)
         mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS // 2)   # let contacts settle
         self.steps = 0
-        return self._observation(), self._info(False)
+        return self.observation(), self._info(False)
 
     def step(self, action, render: bool = True):
         """gymnasium's step; render=False leaves the camera images out of the observation (state only)."""
         success = self.simulate(action)
         truncated = self.steps >= self.max_episode_steps and not success
-        return self._observation(render), float(success), success, truncated, self._info(success)
+        return self.observation(render), float(success), success, truncated, self._info(success)
 
     def simulate(self, action) -> bool:
         """Apply one control step of `action` to the physics (no rendering); return task success."""
@@ -236,7 +236,8 @@ class TabletopEnv(gym.Env):
         self.renderer.update_scene(self.data, camera=camera)
         return self.renderer.render()
 
-    def _observation(self, render: bool = True) -> dict:
+    def observation(self, render: bool = True) -> dict:
+        """The current observation; render=False leaves the camera images out (state only)."""
         state = np.concatenate([self.grip_pos(), self.hand_rpy(), [self.finger_opening()]]).astype(np.float32)
         if not render:
             return {"state": state}
