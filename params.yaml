@@ -33,6 +33,7 @@ pretrain:
   batch_size: 64
   lr: 3.0e-4
   checkpoint_every: 500
+  precision: bfloat16        # autocast, float32 weights: 1.55x steps/s for mini-cogact, ~1x for the others (bench/train_speed.py)
 
 finetune:
   epochs: 1                  # replaced by steps when steps is set
@@ -45,6 +46,7 @@ finetune:
   batch_size: 32
   lr: 1.0e-4
   checkpoint_every: 100
+  precision: float32         # bfloat16 measured 0.87-1.07x here (bench/train_speed.py)
   variants: [gift, baseline]
 
 variants:

@@ -10,6 +10,7 @@ an uninterrupted run. The finished policy is saved with `save_pretrained` into `
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import shutil
@@ -20,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from safetensors.torch import load_model
+from torch.nn.attention import SDPBackend, sdpa_kernel
 from tqdm.auto import tqdm
 
 from gift_core.atomic import replace_dir, write_file
@@ -107,16 +109,31 @@ def load_checkpoint(checkpoint: Path, policy: MiniVLA, optimizer: torch.optim.Op
     return state["step"], list(state["losses"])
 
 
+@contextlib.contextmanager
+def autocast(device: str, precision: str):
+    """The forward's precision: float32 as is, or bfloat16 autocast. On CPU attention then takes SDPA's math
+    path (bf16 matmuls): the flash kernel's backward ran 8x slower in bf16 than in float32 (bench/train_speed.py)."""
+    if precision == "float32":
+        yield
+        return
+    with torch.autocast(device, dtype=torch.bfloat16), \
+            (sdpa_kernel(SDPBackend.MATH) if device == "cpu" else contextlib.nullcontext()):
+        yield
+
+
 def epoch_order(n: int, seed: int, epoch: int) -> torch.Tensor:
     return torch.randperm(n, generator=torch.Generator().manual_seed(seed * 1_000_003 + epoch))
 
 
 def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset, *, epochs: int,
         batch_size: int, steps: int | None = None, lr: float, out_dir: str | Path, use_goals: bool, seed: int = 0,
-        checkpoint_every: int = 200, stop_after: int | None = None, progress: bool = False) -> TrainResult:
+        checkpoint_every: int = 200, stop_after: int | None = None, progress: bool = False,
+        precision: str = "float32") -> TrainResult:
     """Train `trainable` (the rest must already be frozen), resuming from out_dir's latest checkpoint.
 
-    The budget is `steps` optimiser steps when given, else `epochs` passes over the data."""
+    The budget is `steps` optimiser steps when given, else `epochs` passes over the data. `precision="bfloat16"`
+    runs the forward under torch.autocast (bf16 matmuls, on CPU and CUDA alike); weights, gradients and the
+    optimiser state stay float32."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     optimizer = torch.optim.AdamW(trainable, lr=lr, weight_decay=0.0)
@@ -130,13 +147,15 @@ def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset
     policy.train()
     result = TrainResult(out_dir, step, total, steps_per_epoch)
     bar = tqdm(total=total, initial=step, desc=f"train {out_dir.name}", disable=not progress)
+    device = next(policy.parameters()).device.type
     start = time.perf_counter()
     while step < total:
         if stop_after is not None and step >= stop_after:
             break
         epoch, within = divmod(step, steps_per_epoch)
         index = epoch_order(len(data), seed, epoch)[within * batch_size:(within + 1) * batch_size]
-        loss = policy.compute_loss(data.batch(index, use_goals), noise)
+        with autocast(device, precision):
+            loss = policy.compute_loss(data.batch(index, use_goals), noise)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(trainable, 1.0)
@@ -173,7 +192,8 @@ def pretrain(backbone: str, episodes: list[Episode], features: FeatureCache, par
     data = FrameDataset(episodes, features, policy.config.chunk_size)
     return fit(policy, list(policy.parameters()), data, epochs=params.epochs, batch_size=params.batch_size,
                steps=params.steps, lr=params.lr, out_dir=out_dir, use_goals=False, seed=seed,
-               checkpoint_every=params.checkpoint_every, stop_after=stop_after, progress=progress)
+               checkpoint_every=params.checkpoint_every, stop_after=stop_after, progress=progress,
+               precision=params.precision)
 
 
 def make_variant(base: MiniVLA, variant: VariantParams) -> MiniVLA:
@@ -197,7 +217,8 @@ def finetune(base_dir: str | Path, variant: VariantParams, episodes: list[Episod
     data = FrameDataset(episodes, features, policy.config.chunk_size)
     return fit(policy, trainable, data, epochs=params.epochs, steps=params.steps, batch_size=params.batch_size,
                lr=params.lr, out_dir=out_dir, use_goals=variant.goal, seed=seed,
-               checkpoint_every=params.checkpoint_every, stop_after=stop_after, progress=progress)
+               checkpoint_every=params.checkpoint_every, stop_after=stop_after, progress=progress,
+               precision=params.precision)
 
 
 class LeRobotFrames:
@@ -236,7 +257,8 @@ def pretrain_lerobot(backbone: str, init: str, dataset_root: str | Path, episode
     trainable = [p for p in policy.parameters() if p.requires_grad]
     return fit(policy, trainable, LeRobotFrames(dataset_root, episodes, policy), epochs=params.epochs,
                steps=params.steps, batch_size=params.batch_size, lr=params.lr, out_dir=out_dir, use_goals=False, seed=seed,
-               checkpoint_every=params.checkpoint_every, stop_after=stop_after, progress=progress)
+               checkpoint_every=params.checkpoint_every, stop_after=stop_after, progress=progress,
+               precision=params.precision)
 
 
 def finetune_lerobot(base_dir: str | Path, variant: VariantParams, dataset_root: str | Path, episodes: list[int],
@@ -254,4 +276,5 @@ def finetune_lerobot(base_dir: str | Path, variant: VariantParams, dataset_root:
     trainable = policy.freeze_for_finetune()
     return fit(policy, trainable, LeRobotFrames(dataset_root, episodes, policy), epochs=params.epochs,
                steps=params.steps, batch_size=params.batch_size, lr=params.lr, out_dir=out_dir, use_goals=variant.goal, seed=seed,
-               checkpoint_every=params.checkpoint_every, stop_after=stop_after, progress=progress)
+               checkpoint_every=params.checkpoint_every, stop_after=stop_after, progress=progress,
+               precision=params.precision)

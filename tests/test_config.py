@@ -162,3 +162,8 @@ def test_editor_effective_batch_is_reached_by_accumulation():
     raw = deep_merge(RAW, {"editor": {"lora": {"batch_size": 5, "effective_batch": 144}}})
     with pytest.raises(ConfigError, match=r"editor\.lora.*effective_batch 144 is not a multiple"):
         validate_params(raw)
+
+
+def test_training_precision_is_validated():
+    with pytest.raises(ConfigError, match=r"finetune\.precision"):
+        validate_params(deep_merge(RAW, {"finetune": {"precision": "bf16"}}))

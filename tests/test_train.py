@@ -12,7 +12,7 @@ from gift_core.encoders import encode_images
 from gift_core.features import encode_episodes, load_features, save_features
 from gift_core.policies import load_policy
 from gift_core.train import FrameDataset, checkpoints, finetune, pretrain
-from policy_data import SMALL, constructed_episodes
+from policy_data import SMALL, constructed_episodes, random_inputs
 
 GIFT = VariantParams(goal=True)
 BASELINE = VariantParams(goal=False)
@@ -103,3 +103,28 @@ def test_interrupted_finetune_resumes_to_the_same_weights(data, base_dir, tmp_pa
     assert all(torch.equal(straight[name], again[name]) for name in straight)
     assert torch.count_nonzero(straight["injector.zero_conv.weight"]) > 0
 
+
+
+@pytest.fixture(scope="module")
+def bf16_base_dir(data, tmp_path_factory):
+    directory = tmp_path_factory.mktemp("bf16-base")
+    params = TrainParams(epochs=3, batch_size=8, lr=1e-3, precision="bfloat16")
+    assert pretrain("mini-cogact", *data, params, directory, policy_fields={k: v for k, v in SMALL.items()
+                                                                            if k != "state_dim"}, progress=False).finished
+    return directory
+
+
+def test_bf16_training_lowers_the_loss_and_saves_float32_weights(bf16_base_dir):
+    losses = json.loads((bf16_base_dir / "train_log.json").read_text())["losses"]
+    assert sum(losses[-3:]) / 3 < sum(losses[:3]) / 3
+    assert {t.dtype for t in load_file(bf16_base_dir / "model.safetensors").values()} == {torch.float32}
+
+
+def test_a_fresh_gift_policy_of_a_bf16_base_acts_exactly_as_its_base(bf16_base_dir):
+    base = load_policy(bf16_base_dir)
+    gift = base.with_goal_injection()
+    inputs = random_inputs(batch=3)
+    goal_free = {k: v for k, v in inputs.items() if k != "f_g"}
+    actions = [policy.predict_chunk(**batch, generator=torch.Generator().manual_seed(1))
+               for policy, batch in ((base, goal_free), (gift, inputs))]
+    assert torch.equal(*actions)
