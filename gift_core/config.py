@@ -97,7 +97,8 @@ class TrainParams(Section):
     lr: float = Field(gt=0.0, lt=1.0)
     checkpoint_every: int = Field(default=200, ge=1)   # optimiser steps between resumable checkpoints
     steps: int | None = Field(default=None, ge=1)       # optimiser steps; when set, the budget instead of epochs
-    precision: Literal["float32", "bfloat16"] = "float32"   # bfloat16: autocast compute, float32 weights
+    precision: Literal["float32", "bfloat16"] = "float32"   # mini families: bfloat16 autocast, float32 weights
+                                                            # (lerobot backbones train in float32)
 
 
 class FinetuneParams(TrainParams):

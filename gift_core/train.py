@@ -257,8 +257,7 @@ def pretrain_lerobot(backbone: str, init: str, dataset_root: str | Path, episode
     trainable = [p for p in policy.parameters() if p.requires_grad]
     return fit(policy, trainable, LeRobotFrames(dataset_root, episodes, policy), epochs=params.epochs,
                steps=params.steps, batch_size=params.batch_size, lr=params.lr, out_dir=out_dir, use_goals=False, seed=seed,
-               checkpoint_every=params.checkpoint_every, stop_after=stop_after, progress=progress,
-               precision=params.precision)
+               checkpoint_every=params.checkpoint_every, stop_after=stop_after, progress=progress)
 
 
 def finetune_lerobot(base_dir: str | Path, variant: VariantParams, dataset_root: str | Path, episodes: list[int],
@@ -276,5 +275,4 @@ def finetune_lerobot(base_dir: str | Path, variant: VariantParams, dataset_root:
     trainable = policy.freeze_for_finetune()
     return fit(policy, trainable, LeRobotFrames(dataset_root, episodes, policy), epochs=params.epochs,
                steps=params.steps, batch_size=params.batch_size, lr=params.lr, out_dir=out_dir, use_goals=variant.goal, seed=seed,
-               checkpoint_every=params.checkpoint_every, stop_after=stop_after, progress=progress,
-               precision=params.precision)
+               checkpoint_every=params.checkpoint_every, stop_after=stop_after, progress=progress)
