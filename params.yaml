@@ -106,7 +106,7 @@ evaluate:
   seed_offset: 100000
   validation_seed_offset: 200000    # recipes are chosen on these seeds (run-stage evaluate --seeds validation)
   workers: 2                  # rollout / goal shards: one per core
-  envs_per_worker: 8          # episodes each worker steps in lockstep (speed only, not a DVC param)
+  envs_per_worker: 32         # episodes each worker steps in lockstep (speed only, not a DVC param); 32: 1.64x env-steps/s of 8
   policies: [base, gift, baseline]   # main results per backbone; base = the pretrained policy
   # Goals for the main results (at goals.seed). The embedded editor is a tiny stand-in, so the main table
   # isolates the injector with GT goals; the goal-quality table shows the editor's goals (profiles/paper: ours).
