@@ -8,7 +8,8 @@ torch.set_num_threads(1)
 from gift_core.evaluate import eval_specs, rollout_episodes
 from gift_core.policies import make_policy
 from gift_core.sim.rollout import first_observation
-fam = sys.argv[1]; sizes = [int(x) for x in sys.argv[2].split(",")]; n = int(sys.argv[3]); steps = int(sys.argv[4])
+args = sys.argv[1:] + ["mini-cogact", "8,32", "32", "30"][len(sys.argv) - 1:]   # defaults for `make bench`
+fam, sizes, n, steps = args[0], [int(x) for x in args[1].split(",")], int(args[2]), int(args[3])
 specs = eval_specs("tabletop", ["pick", "move_near", "drawer", "stack"], ["visual_matching"], n // 4, 100000)
 goals = {s.key: first_observation(s)[0]["image"] for s in specs}
 torch.manual_seed(0)
