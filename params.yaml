@@ -33,6 +33,7 @@ pretrain:
   batch_size: 64
   lr: 3.0e-4
   checkpoint_every: 500
+  precision: bfloat16        # autocast, float32 weights: 1.55x steps/s for mini-cogact, ~1x for the others (bench/train_speed.py)
 
 finetune:
   epochs: 1                  # replaced by steps when steps is set
@@ -45,6 +46,7 @@ finetune:
   batch_size: 32
   lr: 1.0e-4
   checkpoint_every: 100
+  precision: float32         # bfloat16 measured 0.87-1.07x here (bench/train_speed.py)
   variants: [gift, baseline]
 
 variants:
@@ -104,7 +106,7 @@ evaluate:
   seed_offset: 100000
   validation_seed_offset: 200000    # recipes are chosen on these seeds (run-stage evaluate --seeds validation)
   workers: 2                  # rollout / goal shards: one per core
-  envs_per_worker: 8          # episodes each worker steps in lockstep (speed only, not a DVC param)
+  envs_per_worker: 32         # episodes each worker steps in lockstep (speed only, not a DVC param); 32: 1.64x env-steps/s of 8
   policies: [base, gift, baseline]   # main results per backbone; base = the pretrained policy
   # Goals for the main results (at goals.seed). The embedded editor is a tiny stand-in, so the main table
   # isolates the injector with GT goals; the goal-quality table shows the editor's goals (profiles/paper: ours).
