@@ -17,8 +17,8 @@ MINI_FAMILIES = {
     "mini-cogact": "gift_core.policies.cogact:MiniCogACT",
     "mini-pi0": "gift_core.policies.pi0:MiniPi0",
 }
-# lerobot backbone name -> lerobot policy type of its base policy
-LEROBOT_BACKBONES = {"smolvla": "smolvla"}
+# lerobot backbone name -> lerobot policy type of its base policy (pi0, pi05: lerobot >= 0.6)
+LEROBOT_BACKBONES = {"smolvla": "smolvla", "pi05": "pi05", "pi0": "pi0"}
 BACKBONES = (*MINI_FAMILIES, *LEROBOT_BACKBONES)
 
 
@@ -42,7 +42,7 @@ def make_policy(name: str, **fields):
 
 def load_policy(directory: str | Path):
     """Load any registered policy saved with `save_pretrained` (the family is read from config.json);
-    a lerobot checkpoint (smolvla, gift_smolvla) loads as a LeRobotVLA."""
+    a lerobot checkpoint (smolvla, pi0, pi05 and their gift_ types) loads as a LeRobotVLA."""
     from gift_core.policies.base import CONFIG_NAME
     from gift_core.policies.lerobot_family import LeRobotVLA, is_lerobot_checkpoint
 

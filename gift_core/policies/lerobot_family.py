@@ -1,15 +1,16 @@
 """LeRobot-backed VLAs behind the policy contract: lerobot's own policy class, its processors, its dataset.
 
-A backbone here is a lerobot policy type: the base is that class (e.g. `SmolVLAPolicy`), its GIFT variant the
-plugin's `gift_<type>` class (lerobot_policy_gift). Weights start from `init`: "scratch" (a tiny VLM config
-written by code, random weights: the embedded stand-in), a hub id or a local checkpoint folder.
-A pi05 family would be one more entry in LEROBOT_BACKBONES plus a GIFT class that names its projector
-(`paligemma_with_expert.paligemma.model.multi_modal_projector`); it needs the lerobot 0.6.1 stack.
+A backbone here is a lerobot policy type: the base is that class (e.g. `SmolVLAPolicy`, `PI05Policy`), its GIFT
+variant the plugin's `gift_<type>` class (lerobot_policy_gift). Weights start from `init`: "scratch" (a tiny
+build written by code, random weights: the embedded stand-in), a hub id or a local checkpoint folder.
+π0 / π0.5 need lerobot >= 0.6; their tiny build (lerobot_policy_gift.tiny_pi) is pinned to lerobot 0.6.1.
+Every load is checked: a missing or mis-shaped weight raises (lerobot itself only warns).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import json
 import shutil
 from collections import deque
@@ -23,8 +24,9 @@ from gift_core.data.format import IMAGE_KEY, STATE_KEY, WRIST_KEY
 from gift_core.policies import LEROBOT_BACKBONES
 from gift_core.policies.contract import PolicyContract
 
-# the tiny from-scratch build: action chunking as the mini families, on the tiny SmolVLM folder
+# the tiny from-scratch build: action chunking as the mini families (fields a config lacks are left out)
 SCRATCH_FIELDS = {"chunk_size": 8, "n_action_steps": 4, "num_steps": 10}
+PI_TYPES = ("pi0", "pi05")
 # a from-scratch base learns whole (its VLM is random), as the mini bases do
 SCRATCH_TRAIN_FIELDS = {"freeze_vision_encoder": False, "train_expert_only": False}
 
@@ -34,7 +36,55 @@ def default_device() -> str:
 
 
 def _register_plugin() -> None:
-    import lerobot_policy_gift  # noqa: F401  registers gift_smolvla with lerobot
+    import lerobot_policy_gift  # noqa: F401  registers gift_smolvla (gift_pi0, gift_pi05) with lerobot
+
+
+def gift_class(policy_type: str):
+    """The plugin's GIFT policy class of a base type (smolvla -> GiftSmolVLAPolicy)."""
+    from lerobot.policies.factory import get_policy_class
+
+    _register_plugin()
+    return get_policy_class(f"gift_{policy_type.removeprefix('gift_')}")
+
+
+def _loading(directory, policy_type: str):
+    """A tiny π build's folder loads at its size (lerobot_policy_gift.tiny_pi); anything else as it is."""
+    from lerobot_policy_gift import tiny_pi
+
+    return tiny_pi.loading(directory, policy_type)
+
+
+def checkpoint_file(checkpoint: str | Path) -> str:
+    if Path(checkpoint).is_dir():
+        return str(Path(checkpoint) / "model.safetensors")
+    from huggingface_hub import hf_hub_download
+
+    return hf_hub_download(str(checkpoint), "model.safetensors")
+
+
+def check_loaded(policy, checkpoint: str | Path) -> None:
+    """Load `checkpoint`'s weights into a base policy again, strictly: lerobot loads SmolVLA non-strictly and
+    π0 / π0.5 swallow load errors with a printed warning, so a mis-shaped checkpoint would train from random
+    weights. (GIFT classes load strictly themselves.)"""
+    from lerobot_policy_gift.gift import load_checked
+    from safetensors.torch import load_file
+
+    cls = gift_class(policy.config.type)
+    state = cls.checkpoint_state(policy, load_file(checkpoint_file(checkpoint), device=str(policy.config.device or "cpu")))
+    load_checked(policy, state, f"model.{cls.PROJECTOR}.")
+
+
+def _forward(module, batch: dict, noise: torch.Tensor, time: torch.Tensor):
+    """The policy's training forward with the given noise and time: SmolVLA takes them as arguments; π0 / π0.5
+    draw their own through `model.sample_noise` / `sample_time`, shadowed here for the call."""
+    if "noise" in inspect.signature(module.forward).parameters:
+        return module.forward(batch, noise=noise, time=time)
+    model = module.model
+    model.sample_noise, model.sample_time = (lambda shape, device: noise), (lambda size, device: time)
+    try:
+        return module.forward(batch)
+    finally:
+        del model.sample_noise, model.sample_time
 
 
 def image_tensor(image: np.ndarray) -> torch.Tensor:
@@ -71,9 +121,9 @@ class LeRobotVLA(PolicyContract):
     def gift_parameter_groups(self) -> dict[str, list[nn.Parameter]]:
         if self.is_gift:
             return self.module.gift_parameter_groups()
-        from lerobot_policy_gift.modeling_gift_smolvla import EXPERT_MODULES
+        from lerobot_policy_gift.gift import module_parameters
 
-        return {"action_expert": [p for name in EXPERT_MODULES for p in self.module.model.get_submodule(name).parameters()]}
+        return {"action_expert": module_parameters(self.module.model, gift_class(self.config.type).EXPERT_MODULES)}
 
     def freeze_for_finetune(self) -> list[nn.Parameter]:
         self.module.requires_grad_(False)
@@ -112,20 +162,23 @@ class LeRobotVLA(PolicyContract):
 
     def compute_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
         """batch: a preprocessed lerobot batch. Flow-matching noise and time are drawn from `generator`
-        (time ~ Beta(1.5, 1) by inverse CDF, as SmolVLA samples it), so a run is reproducible."""
+        (time ~ Beta(1.5, 1) by inverse CDF, as SmolVLA and π0 / π0.5 sample it), so a run is reproducible."""
         if "action_is_pad" in batch:   # SmolVLA reads the misspelt "actions_id_pad": mask padding for base and GIFT alike
             batch = {**batch, "actions_id_pad": batch["action_is_pad"]}
         c, size = self.config, len(batch[STATE_KEY])
         noise = torch.randn(size, c.chunk_size, c.max_action_dim, generator=generator)
         time = torch.rand(size, generator=generator) ** (1 / 1.5) * 0.999 + 0.001
         device = batch[STATE_KEY].device
-        return self.module.forward(batch, noise=noise.to(device), time=time.to(device))[0]
+        return _forward(self.module, batch, noise.to(device), time.to(device))[0]
 
     def save_pretrained(self, directory: str | Path) -> Path:
         """lerobot's layout: config.json + model.safetensors, policy_preprocessor/postprocessor files."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
+        from lerobot_policy_gift import tiny_pi
+
         self.module.save_pretrained(directory)
+        tiny_pi.mark_if_tiny(self.module, directory)
         self.preprocessor.save_pretrained(directory)
         self.postprocessor.save_pretrained(directory)
         return directory
@@ -136,7 +189,10 @@ class LeRobotVLA(PolicyContract):
 
         _register_plugin()
         policy_type = json.loads((Path(directory) / "config.json").read_text())["type"]
-        policy = get_policy_class(policy_type).from_pretrained(str(directory))
+        with _loading(directory, policy_type):
+            policy = get_policy_class(policy_type).from_pretrained(str(directory))
+        if not policy_type.startswith("gift_"):
+            check_loaded(policy, directory)
         return cls(policy, *make_pre_post_processors(policy.config, pretrained_path=str(directory)))
 
 
@@ -148,27 +204,49 @@ def is_lerobot_checkpoint(directory: str | Path) -> bool:
 
 def build_base(backbone: str, init: str, dataset_root: str | Path, vlm_dir: str | Path,
                fields: dict | None = None) -> LeRobotVLA:
-    """The base policy of `backbone` for a dataset: lerobot's make_policy from `init` (scratch: the tiny
-    SmolVLM written into vlm_dir), fresh processors normalised with the dataset's stats."""
+    """The base policy of `backbone` for a dataset: lerobot's make_policy from `init` (scratch: the tiny build,
+    its SmolVLM folder or π tokenizer written into vlm_dir), fresh processors normalised with the dataset's stats."""
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.policies.factory import make_policy, make_pre_post_processors
 
     if backbone not in LEROBOT_BACKBONES:
         raise ValueError(f"unknown lerobot backbone {backbone!r}; known: {sorted(LEROBOT_BACKBONES)}")
+    policy_type = LEROBOT_BACKBONES[backbone]
+    if policy_type in PI_TYPES and not _register_plugin_pi():
+        raise RuntimeError(f"backbone {backbone!r} (lerobot's {policy_type}) needs lerobot >= 0.6 (Python 3.12 stack)")
     meta = LeRobotDatasetMetadata(f"gift/{Path(dataset_root).name}", root=dataset_root)
     if init == "scratch":
+        config_class = PreTrainedConfig.get_choice_class(policy_type)
+        scratch = {k: v for k, v in SCRATCH_FIELDS.items() if k in {f.name for f in dataclasses.fields(config_class)}}
+        if policy_type in PI_TYPES:
+            from lerobot_policy_gift import tiny_pi
+
+            config = config_class(device=default_device(), **tiny_pi.POLICY_FIELDS, **scratch, **(fields or {}))
+            with tiny_pi.tiny_backbone(policy_type):
+                policy = make_policy(config, ds_meta=meta)
+            return LeRobotVLA(policy, *tiny_pi.tiny_processors(policy.config, meta.stats, tiny_pi.write_tokenizer(vlm_dir)))
         from lerobot_policy_gift.tiny_vlm import POLICY_FIELDS, write_tiny_smolvlm
 
-        config_class = PreTrainedConfig.get_choice_class(LEROBOT_BACKBONES[backbone])
         config = config_class(vlm_model_name=str(write_tiny_smolvlm(vlm_dir)), load_vlm_weights=False,
-                              device=default_device(), **POLICY_FIELDS, **SCRATCH_FIELDS, **(fields or {}))
+                              device=default_device(), **POLICY_FIELDS, **scratch, **(fields or {}))
+        policy = make_policy(config, ds_meta=meta)
     else:
         config = PreTrainedConfig.from_pretrained(init)
         config = dataclasses.replace(config, input_features={}, output_features={}, pretrained_path=init,
                                      device=default_device(), **(fields or {}))
-    policy = make_policy(config, ds_meta=meta)
+        with _loading(init, policy_type):
+            policy = make_policy(config, ds_meta=meta)
+        check_loaded(policy, init)
     return LeRobotVLA(policy, *make_pre_post_processors(policy.config, dataset_stats=meta.stats))
+
+
+def _register_plugin_pi() -> bool:
+    """Whether this lerobot offers the plugin's π families."""
+    _register_plugin()
+    from lerobot_policy_gift import PI_FAMILIES
+
+    return PI_FAMILIES
 
 
 def gift_config(base_config, **gift_fields):
@@ -189,7 +267,8 @@ def convert_to_gift(base_dir: str | Path, out_dir: str | Path | None = None, **g
 
     config = gift_config(PreTrainedConfig.from_pretrained(str(base_dir)), **gift_fields)
     policy = get_policy_class(config.type).from_pretrained(str(base_dir), config=config)
-    converted = LeRobotVLA(policy, *make_pre_post_processors(config, pretrained_path=str(base_dir)))
+    preprocessor, postprocessor = make_pre_post_processors(config, pretrained_path=str(base_dir))
+    converted = LeRobotVLA(policy, policy.gift_preprocessor(preprocessor), postprocessor)
     if out_dir is not None:
         shutil.rmtree(out_dir, ignore_errors=True)
         converted.save_pretrained(out_dir)

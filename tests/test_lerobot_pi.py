@@ -1,0 +1,249 @@
+"""GIFT on lerobot's real PI05Policy and PI0Policy, built tiny and offline (lerobot_policy_gift.tiny_pi, .paligemma).
+
+The bases are lerobot's own classes at a tiny size (the swap of lerobot 0.6.1 internals in tiny_pi); the demos
+are written by the project's make_dataset code (record_demos + write_dataset). Needs lerobot >= 0.6."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import lerobot
+from packaging.version import Version
+
+if Version(lerobot.__version__) < Version("0.6"):
+    pytest.skip(f"π0 / π0.5 run on stock transformers from lerobot 0.6 on; this is lerobot {lerobot.__version__}",
+                allow_module_level=True)
+
+import torch  # noqa: E402
+from safetensors.torch import load_file, save_file  # noqa: E402
+
+from gift_core.data.dataset import write_dataset  # noqa: E402
+from gift_core.data.record import record_demos  # noqa: E402
+from gift_core.evaluate import rollout  # noqa: E402
+from gift_core.policies import load_policy  # noqa: E402
+from gift_core.policies.lerobot_family import LeRobotVLA, build_base, convert_to_gift  # noqa: E402
+from gift_core.sim.base import EpisodeSpec  # noqa: E402
+from gift_core.sim.registry import make_env  # noqa: E402
+
+torch.set_num_threads(1)
+REPO = Path(__file__).resolve().parent.parent
+IMAGE_SIZE = 64
+PALIGEMMA = "model.paligemma_with_expert.paligemma.model"
+
+
+@pytest.fixture(scope="module")
+def dataset_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("lerobot-pi") / "tabletop"
+    episodes = list(record_demos("tabletop", ["pick"], setting="visual_matching", episodes_per_task=2,
+                                 image_size=IMAGE_SIZE, seed=0))
+    write_dataset(episodes, root, repo_id="gift/tabletop", image_size=IMAGE_SIZE, state_dim=episodes[0].states.shape[1])
+    return root
+
+
+@pytest.fixture(scope="module", params=["pi05", "pi0"])
+def family(request):
+    return request.param
+
+
+@pytest.fixture(scope="module")
+def base_dir(dataset_root, family):
+    torch.manual_seed(0)
+    base = build_base(family, "scratch", dataset_root, dataset_root.parent / f"tokenizer-{family}")
+    return base.save_pretrained(dataset_root.parent / f"base-{family}")
+
+
+@pytest.fixture(scope="module")
+def gift_dir(base_dir, family):
+    out = base_dir.parent / f"gift-{family}"
+    convert_to_gift(base_dir, out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def scene():
+    env = make_env("tabletop", "pick", "visual_matching", IMAGE_SIZE)
+    obs, info = env.reset(seed=7)
+    goal, _ = env.reset(seed=8)      # another scene's frame: a goal that differs from the observation
+    env.close()
+    return obs, info["instruction"], goal["image"]
+
+
+def actions(policy, obs, instruction, goal=None, steps=8, seed=3):
+    policy.eval().reset_episode(instruction, goal, seed=seed)
+    return np.stack([policy.act(obs) for _ in range(steps)])
+
+
+def trained_looking(policy):
+    """ZeroConv moved off zero, as after fine-tuning."""
+    torch.manual_seed(1)
+    torch.nn.init.normal_(policy.module.model.gift.zero_conv.weight, std=0.5)
+    return policy
+
+
+def test_the_real_classes_at_tiny_size(base_dir, gift_dir, family):
+    base, gift = load_policy(base_dir), load_policy(gift_dir)
+    assert type(base.module).__name__ == {"pi05": "PI05Policy", "pi0": "PI0Policy"}[family]
+    assert type(gift.module).__name__ == {"pi05": "GiftPI05Policy", "pi0": "GiftPI0Policy"}[family]
+    assert sum(p.numel() for p in base.parameters()) < 6e6
+    assert (gift_dir / "tiny_backbone.json").exists()
+
+
+def test_the_tiny_build_is_pinned_to_its_lerobot(monkeypatch):
+    from lerobot_policy_gift import tiny_pi
+
+    monkeypatch.setattr(lerobot, "__version__", "0.7.0")
+    with pytest.raises(RuntimeError, match="patches lerobot 0.6.1 internals"):
+        with tiny_pi.tiny_backbone("pi05"):
+            pass
+
+
+def test_gift_acts_bit_identically_to_its_base_with_zeroconv_at_zero(base_dir, gift_dir, scene):
+    obs, instruction, goal = scene
+    base = actions(LeRobotVLA.from_pretrained(base_dir), obs, instruction)
+    assert np.array_equal(base, actions(LeRobotVLA.from_pretrained(gift_dir), obs, instruction, goal))
+    lora = convert_to_gift(base_dir, lora_rank=4)      # LoRA's B starts at zero too
+    assert np.array_equal(base, actions(lora, obs, instruction, goal))
+    moved = trained_looking(LeRobotVLA.from_pretrained(gift_dir))
+    assert not np.array_equal(base, actions(moved, obs, instruction, goal))
+
+
+def test_goal_image_is_encoded_once_per_episode(gift_dir, base_dir, scene):
+    obs, instruction, goal = scene
+    calls = {}
+    for name, directory, goal in (("base", base_dir, None), ("gift", gift_dir, goal)):
+        policy = LeRobotVLA.from_pretrained(directory)
+        counter = []
+        policy.module.model.get_submodule(PALIGEMMA.removeprefix("model.") + ".vision_tower").register_forward_hook(
+            lambda *args: counter.append(1))
+        actions(policy, obs, instruction, goal, steps=12)   # 3 chunks of 4 executed steps
+        calls[name] = len(counter)
+    assert calls == {"base": 3, "gift": 3 + 1}
+
+
+def training_batch(policy, dataset_root, size=2):
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from torch.utils.data import default_collate
+
+    dataset = LeRobotDataset("gift/tabletop", root=dataset_root,
+                             delta_timestamps=resolve_delta_timestamps(policy.config, LeRobotDataset(
+                                 "gift/tabletop", root=dataset_root).meta))
+    return policy.preprocessor(default_collate([dataset[i] for i in range(size)]))
+
+
+def test_training_goal_is_the_episodes_last_frame_and_survives_checkpointing(gift_dir, dataset_root):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    policy = trained_looking(LeRobotVLA.from_pretrained(gift_dir)).train()
+    batch = training_batch(policy, dataset_root)
+    frames = LeRobotDataset("gift/tabletop", root=dataset_root)
+    last = frames.meta.episodes[0]["dataset_to_index"] - 1
+    assert torch.equal(batch["observation.image"][0, 1], frames[last]["observation.image"])
+    assert torch.equal(batch["observation.image"][1, 0], frames[1]["observation.image"])
+    assert batch["observation.state"].ndim == 2          # the GIFT frame step: frame t of the state
+
+    def zero_conv_grad():
+        policy.module.zero_grad()
+        policy.compute_loss(batch, torch.Generator().manual_seed(0)).backward()
+        return policy.module.model.gift.zero_conv.weight.grad.clone()
+
+    plain = zero_conv_grad()
+    policy.module.model.gradient_checkpointing_enable()    # lerobot's own: embed_image re-runs in backward
+    assert plain.abs().sum() > 0
+    assert torch.allclose(zero_conv_grad(), plain)   # the re-run in backward carried the goal tag
+
+
+def test_processors_without_the_frame_step_fail_loudly(gift_dir, base_dir, dataset_root):
+    policy = LeRobotVLA.from_pretrained(gift_dir)
+    policy.preprocessor = LeRobotVLA.from_pretrained(base_dir).preprocessor   # a base's: no GIFT frame step
+    with pytest.raises(ValueError, match="lack the GIFT frame step"):
+        policy.compute_loss(training_batch(policy, dataset_root), torch.Generator().manual_seed(0))
+
+
+EXPERT = {"pi05": ("gemma_expert.model.", "action_in_proj.", "action_out_proj.", "time_mlp_in.", "time_mlp_out."),
+          "pi0": ("gemma_expert.model.", "state_proj.", "action_in_proj.", "action_out_proj.", "action_time_mlp_in.",
+                  "action_time_mlp_out.")}
+
+
+@pytest.mark.parametrize("lora_rank", [0, 4])
+def test_exactly_the_gift_parameters_are_trainable(base_dir, family, lora_rank):
+    policy = convert_to_gift(base_dir, lora_rank=lora_rank)
+    expert = tuple(("model.paligemma_with_expert." if m.startswith("gemma") else "model.") + m for m in EXPERT[family])
+    trainable = {n for n, p in policy.module.named_parameters() if p.requires_grad}
+    gift = {n for n in trainable if n.startswith("model.gift.")}
+    lora = {n for n in trainable if "lora_" in n}
+    assert gift == {f"model.gift.{m}" for m in ("zero_conv.weight", "zero_conv.bias", "proj_g.linear.weight",
+                                                  "proj_g.linear.bias")}
+    assert trainable - gift - lora == {n for n, _ in policy.module.named_parameters() if n.startswith(expert)}
+    assert not any(".lm_head." in n for n in trainable)        # the expert's unused vocabulary head stays frozen
+    assert bool(lora) == bool(lora_rank)
+    assert lora and all(n.startswith(f"{PALIGEMMA}.language_model.") and ("q_proj" in n or "v_proj" in n)
+                        for n in lora) or not lora_rank
+    assert sum(len(g) for g in policy.gift_parameter_groups().values()) == len(trainable)
+
+
+def test_save_load_round_trip_and_loud_failures(base_dir, gift_dir, scene, tmp_path):
+    obs, instruction, goal = scene
+    policy = trained_looking(LeRobotVLA.from_pretrained(gift_dir))
+    saved = policy.save_pretrained(tmp_path / "saved")
+    loaded = LeRobotVLA.from_pretrained(saved)
+    for (name, a), (_, b) in zip(policy.module.state_dict().items(), loaded.module.state_dict().items()):
+        assert torch.equal(a, b), name
+    assert np.array_equal(actions(policy, obs, instruction, goal), actions(loaded, obs, instruction, goal))
+
+    projector = f"{PALIGEMMA}.multi_modal_projector.linear.weight"
+    for directory in (saved, LeRobotVLA.from_pretrained(base_dir).save_pretrained(tmp_path / "base")):
+        weights = load_file(directory / "model.safetensors")
+        for broken, message in ((lambda w: w.pop(projector), "Missing key"),
+                                (lambda w: w.update({projector: torch.zeros(3, 3)}), "size mismatch")):
+            damaged = dict(weights)
+            broken(damaged)
+            save_file(damaged, str(directory / "model.safetensors"))
+            with pytest.raises(RuntimeError, match=message):   # lerobot's π loader only prints these
+                LeRobotVLA.from_pretrained(directory)
+
+
+def test_gift_and_base_rollouts_in_the_tabletop(base_dir, gift_dir, scene):
+    spec = EpisodeSpec("tabletop", "pick", "visual_matching", 7)
+    for directory, goal in ((base_dir, None), (gift_dir, scene[2])):
+        result = rollout(load_policy(directory), spec, goal, image_size=IMAGE_SIZE, max_steps=8)
+        assert result.length == 8 and result.policy_seconds > 0
+
+
+def test_gift_convert_command_and_the_backbone_names(base_dir, family, tmp_path):
+    from typer.testing import CliRunner
+
+    from gift_core.config import deep_merge, read_yaml, validate_params
+    from tasks.cli import app
+
+    done = CliRunner().invoke(app, ["gift-convert", str(base_dir), str(tmp_path / "gift"), "--lora-rank", "2"])
+    assert done.exit_code == 0, done.output
+    assert json.loads((tmp_path / "gift" / "config.json").read_text())["type"] == f"gift_{family}"
+    assert LeRobotVLA.from_pretrained(tmp_path / "gift").config.lora_rank == 2
+    raw = deep_merge(read_yaml(REPO / "params.yaml"), {"backbones": [family], "ablations": {"backbone": family},
+                                                       "backbone_init": {family: "lerobot/pi05_base"}})
+    assert validate_params(raw).backbones == [family]
+
+
+def test_lerobot_train_trains_gift_pi05_for_two_steps(gift_dir, dataset_root, family, tmp_path):
+    """lerobot's own training script, finding the plugin by itself (PYTHONPATH = repo root), from a GIFT
+    checkpoint written by convert_to_gift (its processors carry the GIFT frame step)."""
+    if family != "pi05":
+        pytest.skip("one lerobot-train run covers the π families (same plugin code); pi05 is the paper's")
+    out = tmp_path / "train"
+    command = [sys.executable, "-m", "lerobot.scripts.lerobot_train", "--policy.type=gift_pi05",
+               f"--policy.pretrained_path={gift_dir}", "--policy.image_resolution=[64,64]", "--policy.chunk_size=8",
+               "--policy.n_action_steps=4", "--policy.tokenizer_max_length=48", "--policy.device=cpu",
+               "--policy.push_to_hub=false", "--dataset.repo_id=gift/tabletop", f"--dataset.root={dataset_root}",
+               "--steps=2", "--batch_size=2", "--num_workers=0", f"--output_dir={out}", "--save_freq=2",
+               "--env_eval_freq=0", "--wandb.enable=false"]
+    env = {**os.environ, "PYTHONPATH": str(REPO), "HF_HUB_OFFLINE": "1"}
+    done = subprocess.run(command, env=env, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    trained = LeRobotVLA.from_pretrained(out / "checkpoints" / "last" / "pretrained_model")
+    assert trained.is_gift and trained.module.model.gift.zero_conv.weight.abs().sum() > 0
