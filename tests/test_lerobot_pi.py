@@ -34,6 +34,8 @@ torch.set_num_threads(1)
 REPO = Path(__file__).resolve().parent.parent
 IMAGE_SIZE = 64
 PALIGEMMA = "model.paligemma_with_expert.paligemma.model"
+# π0 shares the goal pathway's code with π0.5: the tests of what differs between them run on both
+pi05_only = pytest.mark.parametrize("family", ["pi05"], scope="module")
 
 
 @pytest.fixture(scope="module")
@@ -112,7 +114,8 @@ def test_gift_acts_bit_identically_to_its_base_with_zeroconv_at_zero(base_dir, g
     assert not np.array_equal(base, actions(moved, obs, instruction, goal))
 
 
-def test_goal_image_is_encoded_once_per_episode(gift_dir, base_dir, scene):
+@pi05_only
+def test_goal_image_is_encoded_once_per_episode(gift_dir, base_dir, scene, family):
     obs, instruction, goal = scene
     calls = {}
     for name, directory, goal in (("base", base_dir, None), ("gift", gift_dir, goal)):
@@ -158,7 +161,8 @@ def test_training_goal_is_the_episodes_last_frame_and_survives_checkpointing(gif
     assert torch.allclose(zero_conv_grad(), plain)   # the re-run in backward carried the goal tag
 
 
-def test_processors_without_the_frame_step_fail_loudly(gift_dir, base_dir, dataset_root):
+@pi05_only
+def test_processors_without_the_frame_step_fail_loudly(gift_dir, base_dir, dataset_root, family):
     policy = LeRobotVLA.from_pretrained(gift_dir)
     policy.preprocessor = LeRobotVLA.from_pretrained(base_dir).preprocessor   # a base's: no GIFT frame step
     with pytest.raises(ValueError, match="lack the GIFT frame step"):
@@ -208,13 +212,15 @@ def test_save_load_round_trip_and_loud_failures(base_dir, gift_dir, scene, tmp_p
                 LeRobotVLA.from_pretrained(directory)
 
 
-def test_gift_and_base_rollouts_in_the_tabletop(base_dir, gift_dir, scene):
+@pi05_only
+def test_gift_and_base_rollouts_in_the_tabletop(base_dir, gift_dir, scene, family):
     spec = EpisodeSpec("tabletop", "pick", "visual_matching", 7)
     for directory, goal in ((base_dir, None), (gift_dir, scene[2])):
         result = rollout(load_policy(directory), spec, goal, image_size=IMAGE_SIZE, max_steps=8)
         assert result.length == 8 and result.policy_seconds > 0
 
 
+@pi05_only
 def test_gift_convert_command_and_the_backbone_names(base_dir, family, tmp_path):
     from typer.testing import CliRunner
 
@@ -230,11 +236,11 @@ def test_gift_convert_command_and_the_backbone_names(base_dir, family, tmp_path)
     assert validate_params(raw).backbones == [family]
 
 
+@pytest.mark.slow
+@pi05_only
 def test_lerobot_train_trains_gift_pi05_for_two_steps(gift_dir, dataset_root, family, tmp_path):
-    """lerobot's own training script, finding the plugin by itself (PYTHONPATH = repo root), from a GIFT
+    """~65 s: lerobot's own training script, finding the plugin by itself (PYTHONPATH = repo root), from a GIFT
     checkpoint written by convert_to_gift (its processors carry the GIFT frame step)."""
-    if family != "pi05":
-        pytest.skip("one lerobot-train run covers the π families (same plugin code); pi05 is the paper's")
     out = tmp_path / "train"
     command = [sys.executable, "-m", "lerobot.scripts.lerobot_train", "--policy.type=gift_pi05",
                f"--policy.pretrained_path={gift_dir}", "--policy.image_resolution=[64,64]", "--policy.chunk_size=8",
