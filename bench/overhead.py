@@ -6,12 +6,12 @@ memory of an inference process (VmHWM of a fresh spawned process running 12 roll
 GIFT fine-tune step (cached frozen features) against a full fine-tune step of the same backbone
 (encoder unfrozen, images through it), both scaled to one epoch of the embedded dataset.
 
-    python bench/overhead.py [--families mini-cogact ...] [--rounds 30] [--lerobot smolvla]
+    python bench/overhead.py [--families mini-cogact ...] [--rounds 30] [--lerobot smolvla pi05 pi0]
 Prints a table and writes bench/out/overhead.json. Ratios, not assertions.
 
-`--lerobot smolvla` adds the real-class backbone (lerobot's SmolVLAPolicy, tiny offline build, random
-weights): per-step latency of base vs GIFT (one action chunk: preprocess, VLM prefix, 10 flow steps,
-postprocess; F_g cached once per episode), interleaved ABBA.
+`--lerobot` adds the real-class backbones (lerobot's SmolVLAPolicy, and on lerobot >= 0.6 PI05Policy and
+PI0Policy; tiny offline builds, random weights): per-step latency of base vs GIFT (one action chunk:
+preprocess, VLM prefix, 10 flow steps, postprocess; F_g cached once per episode), interleaved ABBA.
 """
 
 from __future__ import annotations
@@ -156,9 +156,17 @@ def lerobot_step_latency(backbone: str, rounds: int) -> dict:
                     times[name].append(time.perf_counter() - start)
         base_ms, gift_ms = (1000 * statistics.median(times[k]) for k in ("base", "gift"))
         extra = sum(p.numel() for p in gift.module.model.gift.parameters())
-        return {"family": backbone, "params_base": count(base.module), "params_gift_extra": extra,
+        return {"family": backbone, "class": type(base.module).__name__, "params_base": count(base.module),
+                "params_gift_extra": extra,
                 "trainable": sum(p.numel() for g in gift.gift_parameter_groups().values() for p in g),
                 "step_ms_base": base_ms, "step_ms_gift": gift_ms, "latency_ratio": gift_ms / base_ms}
+
+
+def lerobot_backbones() -> list[str]:
+    """smolvla, and pi05 / pi0 where this lerobot runs them (>= 0.6)."""
+    from lerobot_policy_gift import PI_FAMILIES
+
+    return ["smolvla", *(["pi05", "pi0"] if PI_FAMILIES else [])]
 
 
 def main() -> None:
@@ -166,7 +174,7 @@ def main() -> None:
     parser.add_argument("--families", nargs="*", default=sorted(POLICIES), choices=sorted(POLICIES))
     parser.add_argument("--rounds", type=int, default=60, help="interleaved latency measurements per family")
     parser.add_argument("--train-steps", type=int, default=2, help="timed training steps per kind and family")
-    parser.add_argument("--lerobot", nargs="*", default=["smolvla"], help="real-class backbones (tiny, CPU)")
+    parser.add_argument("--lerobot", nargs="*", default=lerobot_backbones(), help="real-class backbones (tiny, CPU)")
     parser.add_argument("--out", type=Path, default=Path("bench/out/overhead.json"))
     args = parser.parse_args()
     torch.set_num_threads(1)   # as every evaluation worker runs
@@ -206,7 +214,7 @@ def main() -> None:
         rows.append(r)
         print(f"{r['family']:<13}{r['params_base'] / 1e6:>10.2f}M+{r['params_gift_extra'] / 1e6:.3f}M"
               f"{r['trainable'] / 1e6:>10.2f}M{r['step_ms_base']:>9.1f} / {r['step_ms_gift']:<6.1f}"
-              f"{r['latency_ratio']:>7.3f}   (lerobot SmolVLAPolicy, tiny; per action chunk)")
+              f"{r['latency_ratio']:>7.3f}   (lerobot {r['class']}, tiny; per action chunk)")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(rows, indent=2))
 

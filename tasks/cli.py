@@ -141,7 +141,7 @@ def info(params_file: Optional[str] = typer.Option(None, "--params"), profile: O
 
 
 @app.command("gift-convert")
-def gift_convert(base: str = typer.Argument(..., help="a lerobot base checkpoint: hub id or folder (smolvla)"),
+def gift_convert(base: str = typer.Argument(..., help="a lerobot base checkpoint: hub id or folder (smolvla, pi0, pi05)"),
                  out: str = typer.Argument(..., help="folder to write the GIFT checkpoint into"),
                  lora_rank: int = typer.Option(0, help="> 0: peft LoRA of this rank on the VLM"),
                  goal_camera: Optional[str] = typer.Option(None, help="image feature that gets the goal "
