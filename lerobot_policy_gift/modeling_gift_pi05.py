@@ -12,4 +12,5 @@ class GiftPI05Policy(GiftPaliGemmaPolicy, PI05Policy):
     config_class = GiftPI05Config
     name = "gift_pi05"
     # the action expert (its unused lm_head left out) and its projections
-    EXPERT_MODULES = ("paligemma_with_expert.gemma_expert.model", "action_in_proj", "action_out_proj", "time_mlp_in", "time_mlp_out")
+    EXPERT_MODULES = ("paligemma_with_expert.gemma_expert.model", "action_in_proj", "action_out_proj",
+                      "time_mlp_in", "time_mlp_out")
