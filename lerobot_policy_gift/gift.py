@@ -49,10 +49,6 @@ class GiftFields:
             raise ValueError(f"lora_rank must be >= 0, got {self.lora_rank}")
 
     @property
-    def goal_image_key(self) -> str:
-        return self.goal_camera or next(iter(self.image_features))
-
-    @property
     def observation_delta_indices(self) -> list:
         """Frame t and the episode's last frame (the training goal; policies read index 0 as the observation)."""
         return [0, GOAL_OFFSET]
@@ -109,7 +105,7 @@ class GiftPolicy:
             inject_adapter_in_model(LoraConfig(r=config.lora_rank, lora_alpha=config.lora_alpha,
                                                target_modules=list(config.lora_targets)),
                                     self.model.get_submodule(self.TEXT_MODEL))
-        self.goal_camera = config.goal_image_key
+        self.goal_camera = config.goal_camera or next(iter(config.image_features))
         if self.goal_camera not in config.image_features:
             raise ValueError(f"goal_camera {self.goal_camera!r} is not an image feature {list(config.image_features)}")
         self.requires_grad_(False)
@@ -219,29 +215,24 @@ def _lora_base_key(key: str, own: dict) -> str:
 @ProcessorStepRegistry.register(name="gift_frame_t")
 @dataclass
 class FrameTStep(ObservationProcessorStep):
-    """Frame t of every observation but the goal camera's. The GIFT config's delta indices give each observation
-    (frame t, the episode's last frame); only the goal camera needs both. π0.5 writes the state into its prompt,
-    so this runs before the tokenizer (as the first step after renaming)."""
-    goal_camera: str = ""
+    """Frame t of every observation but the images. The GIFT config's delta indices give each observation
+    (frame t, the episode's last frame); the policy reads the goal camera's last frame as the goal and frame t
+    of every image itself. π0.5 writes the state into its prompt, so this runs before the tokenizer (as the
+    first step after renaming); it names no camera, so a renamed or re-chosen goal camera needs no change here."""
 
     def observation(self, observation):
-        def framed(key, value):
-            return isinstance(value, torch.Tensor) and value.ndim == (5 if key.startswith(OBS_IMAGE) else 3)
-
-        return {k: v[:, 0] if k != self.goal_camera and framed(k, v) else v for k, v in observation.items()}
-
-    def get_config(self) -> dict:
-        return {"goal_camera": self.goal_camera}
+        return {k: v[:, 0] if isinstance(v, torch.Tensor) and v.ndim == 3 and not k.startswith(OBS_IMAGE) else v
+                for k, v in observation.items()}
 
     def transform_features(self, features):
         return features
 
 
-def with_frame_step(preprocessor, goal_camera: str):
+def with_frame_step(preprocessor):
     """`preprocessor` with FrameTStep right after its renaming step (once)."""
     steps = list(preprocessor.steps)
     if not any(isinstance(step, FrameTStep) for step in steps):
         at = next((i + 1 for i, step in enumerate(steps) if type(step).__name__ == "RenameObservationsProcessorStep"), 0)
-        steps.insert(at, FrameTStep(goal_camera=goal_camera))
+        steps.insert(at, FrameTStep())
     preprocessor.steps = steps
     return preprocessor

@@ -2,8 +2,8 @@
 
 F_t is the output of `paligemma_with_expert.paligemma.model.vision_tower` ((B, 256, 1152) at full size), Proj_o
 its `multi_modal_projector` (1152 -> 2048); `embed_image` of lerobot's PaliGemmaWithExpertModel is the wrapped
-method. The GIFT processors take frame t of every observation but the goal camera's (gift.FrameTStep), so
-train through a GIFT checkpoint's processors (`gift-convert` writes them).
+method. The GIFT processors take frame t of the state before π0.5 writes it into the prompt (gift.FrameTStep),
+so train through a GIFT checkpoint's processors (`gift-convert` writes them).
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ class GiftPaliGemmaPolicy(GiftPolicy):
         return self.images_with_goal(batch)
 
     def gift_preprocessor(self, preprocessor):
-        return with_frame_step(preprocessor, self.goal_camera)
+        return with_frame_step(preprocessor)
 
     def forward(self, batch, reduction: str = "mean"):
         state = batch.get(OBS_STATE)
