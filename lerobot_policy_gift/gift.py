@@ -20,7 +20,7 @@ import functools
 from dataclasses import dataclass, field
 
 import torch
-from lerobot.processor import ObservationProcessorStep, ProcessorStepRegistry
+from lerobot.processor import ObservationProcessorStep, ProcessorStepRegistry, RenameObservationsProcessorStep
 from lerobot.utils.constants import OBS_IMAGE
 from safetensors.torch import load_file
 from torch import nn
@@ -71,7 +71,7 @@ class GoalInjection(nn.Module):
         return self.zero_conv(self.proj_g(goal))
 
 
-def with_goal(embedding: torch.Tensor, f_t: torch.Tensor, image: torch.Tensor, injection: GoalInjection) -> torch.Tensor:
+def with_goal(embedding: torch.Tensor, f_t: torch.Tensor, image: torch.Tensor, injection: GoalInjection):
     """Proj_o(F_t), plus the goal term where `image` carries the goal tag."""
     f_g = getattr(image, GOAL_TAG, None)
     return embedding if f_g is None else embedding + injection(f_t, f_g.to(f_t.dtype))
@@ -232,7 +232,7 @@ def with_frame_step(preprocessor):
     """`preprocessor` with FrameTStep right after its renaming step (once)."""
     steps = list(preprocessor.steps)
     if not any(isinstance(step, FrameTStep) for step in steps):
-        at = next((i + 1 for i, step in enumerate(steps) if type(step).__name__ == "RenameObservationsProcessorStep"), 0)
+        at = next((i + 1 for i, step in enumerate(steps) if isinstance(step, RenameObservationsProcessorStep)), 0)
         steps.insert(at, FrameTStep())
     preprocessor.steps = steps
     return preprocessor

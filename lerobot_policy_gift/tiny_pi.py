@@ -22,7 +22,8 @@ TINY_MARKER = "tiny_backbone.json"
 IMAGE_SIZE = 64
 GEMMA = {"gemma_2b": {"width": 64, "depth": 2, "mlp_dim": 128, "num_heads": 8, "num_kv_heads": 1, "head_dim": 16},
          "gemma_300m": {"width": 32, "depth": 2, "mlp_dim": 64, "num_heads": 8, "num_kv_heads": 1, "head_dim": 16}}
-VISION = {"hidden_size": 32, "intermediate_size": 64, "num_hidden_layers": 1, "num_attention_heads": 2, "patch_size": 16}
+VISION = {"hidden_size": 32, "intermediate_size": 64, "num_hidden_layers": 1, "num_attention_heads": 2,
+          "patch_size": 16}
 VOCAB = 30522                       # all-MiniLM-L6-v2's WordPiece
 # lerobot policy fields that fit this backbone
 POLICY_FIELDS = {"image_resolution": (IMAGE_SIZE, IMAGE_SIZE), "tokenizer_max_length": 48}

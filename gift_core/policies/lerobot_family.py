@@ -70,7 +70,8 @@ def check_loaded(policy, checkpoint: str | Path) -> None:
     from safetensors.torch import load_file
 
     cls = gift_class(policy.config.type)
-    state = cls.checkpoint_state(policy, load_file(checkpoint_file(checkpoint), device=str(policy.config.device or "cpu")))
+    weights = load_file(checkpoint_file(checkpoint), device=str(policy.config.device or "cpu"))
+    state = cls.checkpoint_state(policy, weights)
     load_checked(policy, state, f"model.{cls.PROJECTOR}.")
 
 
@@ -173,10 +174,10 @@ class LeRobotVLA(PolicyContract):
 
     def save_pretrained(self, directory: str | Path) -> Path:
         """lerobot's layout: config.json + model.safetensors, policy_preprocessor/postprocessor files."""
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
         from lerobot_policy_gift import tiny_pi
 
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
         self.module.save_pretrained(directory)
         tiny_pi.mark_if_tiny(self.module, directory)
         self.preprocessor.save_pretrained(directory)
@@ -213,8 +214,9 @@ def build_base(backbone: str, init: str, dataset_root: str | Path, vlm_dir: str 
     if backbone not in LEROBOT_BACKBONES:
         raise ValueError(f"unknown lerobot backbone {backbone!r}; known: {sorted(LEROBOT_BACKBONES)}")
     policy_type = LEROBOT_BACKBONES[backbone]
-    if policy_type in PI_TYPES and not _register_plugin_pi():
-        raise RuntimeError(f"backbone {backbone!r} (lerobot's {policy_type}) needs lerobot >= 0.6 (Python 3.12 stack)")
+    if policy_type in PI_TYPES and not _pi_families_available():
+        raise RuntimeError(f"backbone {backbone!r} (lerobot's {policy_type}) needs lerobot >= 0.6 "
+                           "(the Python 3.12 stack)")
     meta = LeRobotDatasetMetadata(f"gift/{Path(dataset_root).name}", root=dataset_root)
     if init == "scratch":
         config_class = PreTrainedConfig.get_choice_class(policy_type)
@@ -225,7 +227,8 @@ def build_base(backbone: str, init: str, dataset_root: str | Path, vlm_dir: str 
             config = config_class(device=default_device(), **tiny_pi.POLICY_FIELDS, **scratch, **(fields or {}))
             with tiny_pi.tiny_backbone(policy_type):
                 policy = make_policy(config, ds_meta=meta)
-            return LeRobotVLA(policy, *tiny_pi.tiny_processors(policy.config, meta.stats, tiny_pi.write_tokenizer(vlm_dir)))
+            tokenizer = tiny_pi.write_tokenizer(vlm_dir)
+            return LeRobotVLA(policy, *tiny_pi.tiny_processors(policy.config, meta.stats, tokenizer))
         from lerobot_policy_gift.tiny_vlm import POLICY_FIELDS, write_tiny_smolvlm
 
         config = config_class(vlm_model_name=str(write_tiny_smolvlm(vlm_dir)), load_vlm_weights=False,
@@ -241,7 +244,7 @@ def build_base(backbone: str, init: str, dataset_root: str | Path, vlm_dir: str 
     return LeRobotVLA(policy, *make_pre_post_processors(policy.config, dataset_stats=meta.stats))
 
 
-def _register_plugin_pi() -> bool:
+def _pi_families_available() -> bool:
     """Whether this lerobot offers the plugin's π families."""
     _register_plugin()
     from lerobot_policy_gift import PI_FAMILIES
