@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+if __name__ == "__main__":   # a stage process: run in the pipeline's zygote if it has one (tasks/zygote.py)
+    from tasks.zygote import run_in_zygote
+
+    run_in_zygote()   # exits with the stage's status if the zygote ran it; else on to run it here
+
 import importlib
 import json
 import os
@@ -198,10 +203,11 @@ def pipeline_flow(command: list[str], profile: str) -> int:
     from prefect import flow
 
     from tasks.stage_flows import exported_flow_run
+    from tasks.zygote import zygote_server
 
     @flow(name="gift-pipeline", flow_run_name=f"make pipeline ({profile})", log_prints=True)
     def gift_pipeline(command: list[str]) -> int:
-        with exported_flow_run():
+        with exported_flow_run(), zygote_server():   # the zygote sees the environment the stages get
             code = call_process_group(command)
         if code:
             raise PipelineFailed(code)   # the flow run is Failed, the exit code is dvc's

@@ -1,0 +1,149 @@
+"""The stage zygote (tasks/zygote.py): a stage run through it acts as the same command run in a process of its own."""
+
+from __future__ import annotations
+
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from smoke_repo import copy_checkout, make_smoke_repo, run
+
+
+def cpu_seconds_of(command: list[str], repo: Path, env: dict, **options) -> tuple[subprocess.CompletedProcess, float]:
+    """Run command; returns its result and the CPU seconds the process itself used (not a zygote child's)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    result = subprocess.run(command, cwd=repo, env=env, capture_output=True, text=True, timeout=300, **options)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return result, after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+
+
+def register_stage(repo: Path, name: str, body: str) -> None:
+    """A stage module tasks/<name>.py in the copy, listed in its tasks/cli.py STAGES (as a real stage is)."""
+    (repo / "tasks" / f"{name}.py").write_text(body)
+    cli = repo / "tasks" / "cli.py"
+    entry = f'    "{name}": "tasks.{name}:{name}",\n'
+    if entry not in cli.read_text():
+        cli.write_text(cli.read_text().replace('STAGES = {\n', 'STAGES = {\n' + entry))
+
+
+@pytest.fixture(scope="module")
+def zygote(tmp_path_factory):
+    """A copy of the checkout and a zygote serving it, as `gift pipeline` starts one."""
+    repo = tmp_path_factory.mktemp("zygote") / "repo"
+    repo.mkdir()
+    copy_checkout(repo)
+    env = {**os.environ, "PYTHONPATH": str(repo), "PREFECT_HOME": str(repo / ".prefect")}
+    env.pop("PREFECT_API_URL", None)
+    env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env["PATH"]
+    socket_path = str(repo.parent / "zygote.sock")
+    process = subprocess.Popen([sys.executable, "-m", "tasks.zygote", socket_path], cwd=repo, env=env,
+                               stdin=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    yield {"repo": repo, "env": env, "zygote_env": {**env, "GIFT_ZYGOTE": socket_path}, "process": process}
+    process.terminate()
+    assert "zygote: forked" in process.communicate(timeout=30)[1]
+
+
+CLI = [sys.executable, "-m", "tasks.cli"]
+
+
+def test_a_command_gives_the_same_output_and_exit_code_as_in_process(zygote):
+    repo = zygote["repo"]
+    for arguments in (["info"], ["run-stage", "nosuch"]):
+        alone, _ = cpu_seconds_of(CLI + arguments, repo, zygote["env"])
+        forked, client_cpu = cpu_seconds_of(CLI + arguments, repo, zygote["zygote_env"])
+        assert (forked.returncode, forked.stdout) == (alone.returncode, alone.stdout), forked.stderr
+        assert forked.stderr == alone.stderr
+        assert client_cpu < 0.5, client_cpu   # the client imported nothing heavy: the zygote's child ran it
+    assert alone.returncode == 2 and "unknown stage 'nosuch'" in alone.stderr
+
+
+def test_an_edited_project_module_is_not_stale(zygote):
+    repo, env = zygote["repo"], zygote["zygote_env"]
+    assert run(CLI + ["run-stage", "fresh"], repo, env, check=False).returncode == 2   # not a stage yet
+    register_stage(repo, "fresh", "def fresh(params, **options):\n    return 'version 1'\n")
+    assert '"version 1"' in run(CLI + ["run-stage", "fresh"], repo, env).stdout
+    register_stage(repo, "fresh", "def fresh(params, **options):\n    return 'version 2'\n")
+    result, client_cpu = cpu_seconds_of(CLI + ["run-stage", "fresh"], repo, env)
+    assert '"version 2"' in result.stdout and client_cpu < 0.5, (result.stdout, client_cpu)
+
+
+def test_a_different_import_time_environment_or_no_zygote_runs_in_process(zygote):
+    repo = zygote["repo"]
+    for env, note in (({**zygote["zygote_env"], "MUJOCO_GL": "osmesa"}, "environment differs: MUJOCO_GL"),
+                      ({**zygote["zygote_env"], "GIFT_ZYGOTE": str(repo / "no-such-socket")}, None),
+                      ({**zygote["zygote_env"], "GIFT_ZYGOTE": ""}, None)):
+        result = run(CLI + ["run-stage", "nosuch"], repo, env, check=False)
+        assert result.returncode == 2 and "unknown stage 'nosuch'" in result.stderr
+        assert (note in result.stderr) if note else ("zygote" not in result.stderr), result.stderr
+
+
+PROBE = """import os, subprocess, time
+from pathlib import Path
+
+def probe(params, **options):   # a stage with a worker process, that runs until it is stopped
+    worker = subprocess.Popen(["sleep", "120"])
+    Path("probe.pids").write_text(f"{os.getpid()} {worker.pid}")
+    time.sleep(120)
+"""
+
+
+def alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def start_probe(zygote) -> tuple[subprocess.Popen, list[int]]:
+    repo = zygote["repo"]
+    register_stage(repo, "probe", PROBE)
+    (repo / "probe.pids").unlink(missing_ok=True)
+    client = subprocess.Popen(CLI + ["run-stage", "probe"], cwd=repo, env=zygote["zygote_env"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 60
+    while not (repo / "probe.pids").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.1)
+    pids = [int(pid) for pid in (repo / "probe.pids").read_text().split()]
+    assert client.pid not in pids and all(map(alive, pids))   # the stage runs in the zygote's child
+    return client, pids
+
+
+def gone_within(pids: list[int], seconds: float) -> bool:
+    deadline = time.time() + seconds
+    while any(map(alive, pids)) and time.time() < deadline:
+        time.sleep(0.05)
+    return not any(map(alive, pids))
+
+
+def test_sigkill_of_the_client_kills_the_stage_and_its_workers(zygote):
+    """As tests/test_kill.py kills `dvc repro`'s group: nothing of the stage may keep running."""
+    client, pids = start_probe(zygote)
+    os.killpg(client.pid, signal.SIGKILL)
+    client.wait()
+    assert gone_within(pids, 2.0), [Path(f"/proc/{pid}/cmdline").read_bytes() for pid in pids if alive(pid)]
+
+
+def test_sigterm_to_the_client_reaches_the_stage_group_and_its_exit_code_comes_back(zygote):
+    client, pids = start_probe(zygote)
+    client.send_signal(signal.SIGTERM)
+    assert client.wait(timeout=30) == 128 + signal.SIGTERM   # tasks.cli's SIGTERM handler: exit 143
+    assert gone_within(pids, 2.0)
+
+
+@pytest.mark.slow   # about 60 s on 2 loaded cores: a Prefect server, the zygote's preload, two stages
+def test_pipeline_runs_its_stages_in_the_zygote(tmp_path):
+    repo = tmp_path / "repo"
+    env = make_smoke_repo(repo)
+    env.pop("GIFT_ZYGOTE", None)
+    result = run(CLI + ["pipeline", "split@tabletop"], repo, env, timeout=600)
+    assert result.stdout.count("Running stage") == 2, result.stdout   # make_dataset@tabletop, split@tabletop
+    assert "zygote: forked 2 stage processes; 0 ran in their own" in result.stderr, result.stderr[-3000:]
+    assert (repo / "metrics" / "split" / "tabletop.json").exists()
+    assert "Running stage" not in run(["dvc", "repro", "split@tabletop"], repo, env).stdout
