@@ -123,7 +123,8 @@ def serve(path: str):
             conn, request = receive(listener, expected)
             counts["declined" if request is None else "forked"] += 1
             if request is not None:
-                sys.stdout.flush(), sys.stderr.flush()   # nothing of ours may land in a child's output
+                sys.stdout.flush()   # nothing of ours may land in a child's output
+                sys.stderr.flush()
                 pid = os.fork()
                 if pid == 0:
                     for sock in (listener, wake, wake_up, *children.values()):
@@ -259,7 +260,9 @@ def zygote_server():
 
     folder = tempfile.mkdtemp(prefix="gift-zygote-")
     path = os.path.join(folder, "socket")
-    process = subprocess.Popen([sys.executable, "-m", "tasks.zygote", path], stdin=subprocess.DEVNULL)
+    # a session of its own: a Ctrl-C reaches the stages through dvc and their clients, not the zygote
+    process = subprocess.Popen([sys.executable, "-m", "tasks.zygote", path], stdin=subprocess.DEVNULL,
+                               start_new_session=True)
     os.environ[ENV_VAR] = path
     try:
         yield path

@@ -137,7 +137,7 @@ def test_sigterm_to_the_client_reaches_the_stage_group_and_its_exit_code_comes_b
     assert gone_within(pids, 2.0)
 
 
-@pytest.mark.slow   # about 60 s on 2 loaded cores: a Prefect server, the zygote's preload, two stages
+@pytest.mark.slow   # 58 s of CPU (260 s wall at load 7 on 2 cores): a Prefect server, the preload, two stages
 def test_pipeline_runs_its_stages_in_the_zygote(tmp_path):
     repo = tmp_path / "repo"
     env = make_smoke_repo(repo)
