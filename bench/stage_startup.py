@@ -24,8 +24,10 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+ROOT = Path(__file__).resolve().parent.parent
+sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 from smoke_repo import copy_checkout  # noqa: E402
+from tasks.zygote import start_zygote  # noqa: E402
 
 STAGES = [["split", "--benchmark", "tabletop"], ["loss_plots"],
           ["goal_info", "--backbone", "mini-cogact", "--benchmark", "tabletop"]]
@@ -69,8 +71,7 @@ def main() -> None:
     env.pop("PREFECT_API_URL", None)
     env.pop("GIFT_ZYGOTE", None)
     socket_path = str(work / "zygote.sock")
-    zygote = subprocess.Popen([sys.executable, "-m", "tasks.zygote", socket_path], cwd=repo, env=env,
-                              stdin=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    zygote = start_zygote(socket_path, cwd=repo, env=env, stderr=subprocess.DEVNULL)
     zygote_env = {**env, "GIFT_ZYGOTE": socket_path}
     cli = [sys.executable, "-m", "tasks.cli"]
     try:

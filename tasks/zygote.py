@@ -249,20 +249,30 @@ def watch_client(conn: socket.socket) -> None:
         os.killpg(0, int(message.split()[1]) if message else signal.SIGKILL)
 
 
+def start_zygote(path: str, **options):
+    """`python -m tasks.zygote PATH`, returned once it listens (it preloads after that: clients wait for it)."""
+    import subprocess   # here, not at the top: the client side stays small
+    import time
+
+    process = subprocess.Popen([sys.executable, "-m", "tasks.zygote", path], stdin=subprocess.DEVNULL, **options)
+    deadline = time.time() + 60
+    while not os.path.exists(path) and process.poll() is None and time.time() < deadline:
+        time.sleep(0.02)
+    return process
+
+
 @contextmanager
 def zygote_server():
     """A zygote for the duration, exported as $GIFT_ZYGOTE; none if that is already set (empty: turned off)."""
     if ENV_VAR in os.environ:
         yield os.environ[ENV_VAR]
         return
-    import subprocess   # here, not at the top: the client side stays small
     import tempfile
 
     folder = tempfile.mkdtemp(prefix="gift-zygote-")
     path = os.path.join(folder, "socket")
     # a session of its own: a Ctrl-C reaches the stages through dvc and their clients, not the zygote
-    process = subprocess.Popen([sys.executable, "-m", "tasks.zygote", path], stdin=subprocess.DEVNULL,
-                               start_new_session=True)
+    process = start_zygote(path, start_new_session=True)
     os.environ[ENV_VAR] = path
     try:
         yield path

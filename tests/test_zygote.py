@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from smoke_repo import copy_checkout, make_smoke_repo, run
+from tasks.zygote import start_zygote
 
 
 def cpu_seconds_of(command: list[str], repo: Path, env: dict, **options) -> tuple[subprocess.CompletedProcess, float]:
@@ -42,8 +43,7 @@ def zygote(tmp_path_factory):
     env.pop("PREFECT_API_URL", None)
     env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env["PATH"]
     socket_path = str(repo.parent / "zygote.sock")
-    process = subprocess.Popen([sys.executable, "-m", "tasks.zygote", socket_path], cwd=repo, env=env,
-                               stdin=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    process = start_zygote(socket_path, cwd=repo, env=env, stderr=subprocess.PIPE, text=True)
     yield {"repo": repo, "env": env, "zygote_env": {**env, "GIFT_ZYGOTE": socket_path}, "process": process}
     process.terminate()
     assert "zygote: forked" in process.communicate(timeout=30)[1]
