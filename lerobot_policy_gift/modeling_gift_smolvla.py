@@ -127,12 +127,6 @@ class GiftSmolVLAPolicy(SmolVLAPolicy):
         state = batch[OBS_STATE]
         return super().prepare_state({OBS_STATE: state[:, 0] if state.ndim > 2 else state})
 
-    def forward(self, batch, noise=None, time=None, reduction: str = "mean"):
-        # SmolVLA 0.4.4 reads the misspelt "actions_id_pad", so padded actions were never masked: pass it
-        if "action_is_pad" in batch:
-            batch = {**batch, "actions_id_pad": batch["action_is_pad"]}
-        return super().forward(batch, noise=noise, time=time, reduction=reduction)
-
     # ---- weights ------------------------------------------------------------------------------------
     @classmethod
     def _load_as_safetensor(cls, model: "GiftSmolVLAPolicy", model_file: str, map_location: str, strict: bool):

@@ -193,7 +193,7 @@ def test_lerobot_train_trains_gift_for_two_steps(base_dir, dataset_root, tmp_pat
                "--policy.resize_imgs_with_padding=[64,64]", "--policy.num_vlm_layers=2", "--policy.chunk_size=8",
                "--policy.n_action_steps=4", "--policy.device=cpu", "--policy.push_to_hub=false",
                "--dataset.repo_id=gift/tabletop", f"--dataset.root={dataset_root}", "--steps=2", "--batch_size=2",
-               "--num_workers=0", f"--output_dir={out}", "--save_freq=2", "--eval_freq=0", "--wandb.enable=false"]
+               "--num_workers=0", f"--output_dir={out}", "--save_freq=2", "--env_eval_freq=0", "--wandb.enable=false"]
     env = {**os.environ, "PYTHONPATH": str(REPO), "HF_HUB_OFFLINE": "1"}
     done = subprocess.run(command, env=env, cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]

@@ -113,8 +113,6 @@ class LeRobotVLA(PolicyContract):
     def compute_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
         """batch: a preprocessed lerobot batch. Flow-matching noise and time are drawn from `generator`
         (time ~ Beta(1.5, 1) by inverse CDF, as SmolVLA samples it), so a run is reproducible."""
-        if "action_is_pad" in batch:   # SmolVLA reads the misspelt "actions_id_pad": mask padding for base and GIFT alike
-            batch = {**batch, "actions_id_pad": batch["action_is_pad"]}
         c, size = self.config, len(batch[STATE_KEY])
         noise = torch.randn(size, c.chunk_size, c.max_action_dim, generator=generator)
         time = torch.rand(size, generator=generator) ** (1 / 1.5) * 0.999 + 0.001

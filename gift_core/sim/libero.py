@@ -24,7 +24,7 @@ import numpy as np
 
 from gift_core.sim.base import SETTINGS, ExpertPolicy, action_space, checked_action, observation_space
 
-# suite -> max_episode_steps (lerobot 0.4.4's TASK_SUITE_MAX_STEPS: longest training demo plus margin)
+# suite -> max_episode_steps (lerobot's TASK_SUITE_MAX_STEPS, unchanged 0.4.4 to 0.6.1: longest training demo plus margin)
 SUITES: dict[str, int] = {"libero_spatial": 280, "libero_object": 280, "libero_goal": 300, "libero_10": 520}
 DEFAULT_SUITE = "libero_goal"
 STATE_DIM = 8                         # eef xyz, eef axis-angle, two finger positions

@@ -27,8 +27,8 @@ from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
 from gift_core.sim.base import SETTINGS, ExpertPolicy, action_space, checked_action, observation_space
 
-# task -> (instruction, scripted expert class in metaworld.policies). The instructions are lerobot
-# 0.4.4's TASK_DESCRIPTIONS (lerobot/envs/metaworld_config.json). The tasks are Meta-World's MT10 with
+# task -> (instruction, scripted expert class in metaworld.policies). The instructions are lerobot's
+# TASK_DESCRIPTIONS (lerobot/envs/metaworld_config.json, the same in 0.4.4 and 0.6.1). The tasks are Meta-World's MT10 with
 # two swaps whose experts failed on 10% of seeded episodes: peg-insert-side-v3 (3/30) -> plate-slide-v3,
 # door-open-v3 (2/20) -> door-close-v3.
 TASKS: dict[str, tuple[str, str]] = {
