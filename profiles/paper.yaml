@@ -28,8 +28,7 @@ evaluate:
   workers: 8
 ablations:
   goal_sources: [degraded, susie, turbo, gt]
-# Real VLAs (lerobot classes, hub weights; a GPU machine). smolvla runs on this stack (lerobot 0.4.4);
-# lerobot/pi05_base (the paper's real-robot policy, LoRA + GIFT on the third-person camera) needs the
-# lerobot 0.6.1 / Python 3.12 stack and a pi05 family in gift_core/policies/lerobot_family.py: not offered yet.
-backbones: [mini-openvla, mini-cogact, mini-pi0, smolvla]
-backbone_init: {smolvla: lerobot/smolvla_base}
+# Real VLAs (lerobot classes, hub weights; a GPU machine): SmolVLA, and pi0.5 as the paper's real-robot policy
+# (LoRA + GIFT on the third-person camera; lerobot_policy_gift gift_pi05).
+backbones: [mini-openvla, mini-cogact, mini-pi0, smolvla, pi05]
+backbone_init: {smolvla: lerobot/smolvla_base, pi05: lerobot/pi05_base}
