@@ -9,9 +9,15 @@ The error is the L1 distance to the demonstrated chunk in the policy's normalise
 beside the training loss. Diffusion / flow noise comes from one fixed seed per condition over the same
 batches, so the three conditions are paired frame by frame. A policy that learned to read its goal has
 true < shuffled; true == shuffled says the goal pathway carries nothing.
+
+A lerobot GIFT policy (`lerobot_goal_information`) is measured the same way on goal images instead of
+features: the goal camera's goal slot holds the episode's last frame, another episode's, or frame t itself
+(F_g = F_t); the error is in lerobot's own normalised action space (the dataset's mean / std).
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import torch
 
@@ -22,6 +28,7 @@ from gift_core.train import FrameDataset
 
 CONDITIONS = ("true", "shuffled", "no_info")
 METRIC = "mean L1 action error, actions normalised to [-1, 1]"
+LEROBOT_METRIC = "mean L1 action error, actions normalised by the dataset's mean and std (lerobot)"
 
 
 def shuffled_partners(tasks: list[str]) -> list[int]:
@@ -58,6 +65,19 @@ def _condition_errors(policy: MiniVLA, data: FrameDataset, goal_frames: torch.Te
     return torch.cat(errors), loss_sum / len(data)
 
 
+def _summary(errors: dict, losses: dict, owner: torch.Tensor, tasks: list[str], partners: list[int],
+             metric: str) -> dict:
+    """The result of goal_information from each condition's per-frame errors; owner: each frame's episode."""
+    result = {"metric": metric, "episodes": len(tasks), "frames": len(owner), "loss": losses}
+    per_episode = {}
+    for condition in CONDITIONS:
+        result[condition] = float(errors[condition].mean())
+        per_episode[condition] = torch.zeros(len(tasks)).index_add_(0, owner, errors[condition])   # sums; same lengths
+    result["shuffled_worse_episodes"] = int((per_episode["shuffled"] > per_episode["true"]).sum())
+    result["shuffled_within_task"] = all(tasks[p] == t and p != i for i, (t, p) in enumerate(zip(tasks, partners)))
+    return result
+
+
 def goal_information(policy: MiniVLA, episodes: list[Episode], features: FeatureCache, seed: int = 0,
                      batch_size: int = 256) -> dict:
     """The three conditions' mean error and loss over every frame of `episodes` (with their cached features),
@@ -70,13 +90,50 @@ def goal_information(policy: MiniVLA, episodes: list[Episode], features: Feature
     partners = shuffled_partners(tasks)
     goals = {"true": data.goal_index, "shuffled": frame_goals(features, partners), "no_info": None}
     owner = torch.repeat_interleave(torch.arange(len(episodes)), features.episode_lengths)
-    result, per_episode = {"metric": METRIC, "episodes": len(episodes), "frames": len(data), "loss": {}}, {}
+    errors, losses = {}, {}
     for condition in CONDITIONS:
-        errors, loss = _condition_errors(policy, data, goals[condition], seed, batch_size)
-        result[condition] = float(errors.mean())
-        result["loss"][condition] = loss
-        per_episode[condition] = torch.zeros(len(episodes)).index_add_(0, owner, errors)   # sums; same lengths
-    result["shuffled_worse_episodes"] = int((per_episode["shuffled"] > per_episode["true"]).sum())
-    result["shuffled_within_task"] = all(tasks[p] == t and p != i for i, (t, p) in enumerate(zip(tasks, partners)))
-    return result
+        errors[condition], losses[condition] = _condition_errors(policy, data, goals[condition], seed, batch_size)
+    return _summary(errors, losses, owner, tasks, partners, METRIC)
 
+
+def lerobot_goal_information(policy, dataset_root, episodes: list[int], seed: int = 0, batch_size: int = 32) -> dict:
+    """goal_information for a lerobot GIFT policy (a LeRobotVLA) on the LeRobot dataset's `episodes`, read as
+    it trains (gift_core.train.LeRobotFrames: each frame's goal slot holds its episode's last frame)."""
+    from torch.utils.data import default_collate
+
+    from gift_core.data.dataset import load_episodes
+    from gift_core.train import LeRobotFrames
+
+    if not policy.is_gift:
+        raise ValueError("lerobot_goal_information needs a GIFT policy (gift_<type>)")
+    policy.eval()
+    frames = LeRobotFrames(dataset_root, episodes, policy)
+    camera, chunk = policy.module.goal_camera, policy.config.chunk_size
+    episode_of = torch.as_tensor(frames.dataset.hf_dataset.select_columns("episode_index")["episode_index"]).tolist()
+    ids = sorted(set(episode_of))
+    first = [episode_of.index(e) for e in ids]
+    owner = torch.as_tensor([ids.index(e) for e in episode_of])
+    tasks = [e.task for e in load_episodes(Path(dataset_root), ids, images=False)]   # the task families
+    partners = shuffled_partners(tasks)
+    last_frames = torch.stack([frames.dataset[i][camera][-1] for i in first])   # each episode's goal image
+    errors, losses = {}, {}
+    for condition in CONDITIONS:
+        sample_noise, loss_noise = torch.Generator().manual_seed(seed), torch.Generator().manual_seed(seed + 1)
+        per_frame, loss_sum = [], 0.0
+        for start in range(0, len(frames), batch_size):
+            index = list(range(start, min(start + batch_size, len(frames))))
+            raw = default_collate([frames.dataset[i] for i in index])
+            if condition == "shuffled":
+                raw[camera][:, -1] = last_frames[[partners[int(owner[i])] for i in index]]
+            elif condition == "no_info":
+                raw[camera][:, -1] = raw[camera][:, 0]
+            batch = policy.preprocessor(raw)
+            with torch.no_grad():
+                noise = torch.randn(len(index), chunk, policy.config.max_action_dim, generator=sample_noise)
+                predicted = policy.module.predict_action_chunk(batch, noise=noise.to(batch[camera].device))
+                loss_sum += policy.compute_loss(batch, loss_noise).item() * len(index)
+            target, valid = batch["action"], ~batch["action_is_pad"]
+            error = (predicted - target[..., :predicted.shape[-1]]).abs().mean(dim=-1)
+            per_frame.append(((error * valid).sum(dim=1) / valid.sum(dim=1).clamp(min=1)).cpu())
+        errors[condition], losses[condition] = torch.cat(per_frame), loss_sum / len(frames)
+    return _summary(errors, losses, owner, tasks, partners, LEROBOT_METRIC)

@@ -301,7 +301,8 @@ def goal_information(results: list[dict]) -> Table:
                          f"{e['no_info']:.4f}", f"{ratio:.3f}", str(r["episodes"])])
             group = chart.setdefault(f"{r['benchmark']} {policy}", {}).setdefault(r["backbone"], {})
             group.update({"true goal": e["true"], "shuffled goal": e["shuffled"], "no-info goal": e["no_info"]})
-    note = (f"Normalised L1 action error on the held-out split ({results[0]['metric'] if results else ''}); "
+    metrics = "; ".join(dict.fromkeys(f"{r['backbone']}: {r['metric']}" for r in results))   # per family
+    note = (f"Normalised L1 action error on the held-out split ({metrics}); "
             "one fixed noise seed for every goal condition, so the columns are paired. A policy that reads its "
             "goal has true < shuffled.")
     return Table("goal_information", "Goal information: held-out action error with true / shuffled / no goal",

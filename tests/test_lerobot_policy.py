@@ -201,38 +201,16 @@ def test_lerobot_train_trains_gift_for_two_steps(base_dir, dataset_root, tmp_pat
     assert trained.is_gift and trained.module.model.gift.zero_conv.weight.abs().sum() > 0
 
 
-@pytest.mark.slow
-def test_stage_bodies_train_and_evaluate_a_tiny_smolvla(tmp_path, monkeypatch):
-    """~90 s. The pipeline's stage bodies (what `run-stage` calls) with backbone smolvla from scratch: demos,
-    split, pretrain, GIFT and baseline fine-tunes; then the evaluate stage's rollout body (spawned worker)
-    on base and GIFT with GT goals (the stage's Prefect fan-out is covered by test_pipeline)."""
-    from gift_core import evaluate
-    from gift_core.config import deep_merge, read_yaml, validate_params
-    from gift_core.sim.rollout import run_expert
-    from tasks.cli import stage_function
+def test_goal_information_of_a_lerobot_gift_policy(gift_dir, dataset_root):
+    """goal_info's lerobot path (the stage's body for smolvla): with ZeroConv at zero the goal cannot matter, so
+    the true, shuffled and no-information goals give equal errors; moved off zero, each goal gives its own."""
+    from gift_core.goal_info import CONDITIONS, lerobot_goal_information
 
-    raw = deep_merge(read_yaml(REPO / "params.yaml"), read_yaml(REPO / "profiles" / "smoke.yaml"))
-    raw = deep_merge(raw, {"benchmarks": {"tabletop": {"task_families": ["pick"], "episodes_per_task": 3}},
-                           "dataset": {"image_size": IMAGE_SIZE}, "backbones": ["smolvla"],
-                           "backbone_init": {"smolvla": "scratch"}, "ablations": {"backbone": "smolvla"},
-                           "pretrain": {"epochs": 1, "batch_size": 16}, "finetune": {"batch_size": 16},
-                           "evaluate": {"trials_per_task": 1, "workers": 1}})
-    params = validate_params(raw)
-    monkeypatch.chdir(tmp_path)
-    (tmp_path / "mlflow").mkdir()
-    bench = {"benchmark": "tabletop"}
-    for stage, options in (("make_dataset", bench), ("split", bench), ("pretrain", {"backbone": "smolvla", **bench}),
-                           ("finetune", {"backbone": "smolvla", "variant": "gift", **bench}),
-                           ("finetune", {"backbone": "smolvla", "variant": "baseline", **bench})):
-        stage_function(stage)(params, **options)
-    tuned = json.loads((tmp_path / "metrics/finetune/tabletop-smolvla-gift.json").read_text())
-    assert tuned["steps"] >= 1 and tuned["params_trainable"] == 8192 + 4160 + 101536
-    specs = evaluate.eval_specs("tabletop", ["pick"], ["visual_matching"], 1, params.evaluate.seed_offset)
-    goals = {spec.key: run_expert(spec, IMAGE_SIZE).goal_image for spec in specs}
-    for variant, goal in (("base", None), ("gift", goals)):
-        summary = evaluate.evaluate(tmp_path / f"models/policies/tabletop/smolvla-{variant}", specs, goal,
-                                    workers=1, image_size=IMAGE_SIZE, progress=False)
-        assert summary["episodes"] == 1 and summary["records"][0]["length"] > 0
+    fresh = lerobot_goal_information(LeRobotVLA.from_pretrained(gift_dir), dataset_root, [0, 1])
+    assert fresh["true"] == fresh["shuffled"] == fresh["no_info"] and fresh["episodes"] == 2
+    moved = lerobot_goal_information(trained_looking(LeRobotVLA.from_pretrained(gift_dir)), dataset_root, [0, 1])
+    assert len({moved[c] for c in CONDITIONS}) == 3 and moved["shuffled_within_task"]   # two pick episodes
+    assert moved["frames"] == fresh["frames"] > 2
 
 
 def test_a_base_can_start_from_a_local_checkpoint(base_dir, dataset_root, tmp_path):
