@@ -25,6 +25,7 @@ dataset:                     # shared by every benchmark's demonstrations
   train_fraction: 0.9
 
 backbones: [mini-openvla, mini-cogact, mini-pi0]
+# backbones: [mini-openvla, mini-cogact, mini-pi0, smolvla]   # + lerobot's SmolVLA, tiny, from scratch (cost: README, SmolVLA)
 # starting weights of a backbone: scratch (default), a hub id or a local folder (lerobot backbones: smolvla)
 backbone_init: {}
 

@@ -118,7 +118,8 @@ class GiftSmolVLAPolicy(SmolVLAPolicy):
         f_g = self.encode_goal(goal[:, -1]) if goal.ndim == 5 else getattr(self, "_episode_goal", None)
         if f_g is None:
             raise ValueError("a GIFT policy needs a goal: call reset(goal=image) before acting, or train on "
-                             "batches whose goal camera holds (frame t, goal frame), as the config's delta indices give")
+                             "batches whose goal camera holds (frame t, goal frame), as the config's delta indices give "
+                             "(lerobot-eval passes no goal: evaluate with the project's evaluate stage, see the README)")
         present = [k for k in self.config.image_features if k in batch]
         setattr(images[present.index(self.goal_camera)], GOAL_TAG, f_g)
         return images, masks
