@@ -41,6 +41,16 @@ def start_server(port: int, log_path: str | None = None) -> subprocess.Popen:
                              "--port", str(port)], stdout=log, stderr=subprocess.STDOUT)
 
 
+def drain_workers(timeout: float = 15.0) -> None:
+    """Send what this process's Prefect log and event workers still hold while the server is up. Left for
+    interpreter exit, they retry a server that is gone, item by item, for many minutes."""
+    from prefect.events.worker import EventsWorker
+    from prefect.logging.handlers import APILogWorker
+
+    for worker in (APILogWorker, EventsWorker):
+        worker.drain_all(timeout=timeout, at_exit=False)
+
+
 @contextmanager
 def local_server(port: int | None = None):
     """Use $PREFECT_API_URL if set; else start a server for the duration and point the environment at it."""
@@ -55,6 +65,8 @@ def local_server(port: int | None = None):
         os.environ["PREFECT_API_URL"] = api_url
         yield api_url
     finally:
+        if "prefect" in sys.modules:
+            drain_workers()
         os.environ.pop("PREFECT_API_URL", None)
         process.terminate()
         try:

@@ -15,7 +15,7 @@ from prefect import flow, get_client
 from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterParentFlowRunId, LogFilter, LogFilterFlowRunId
 from prefect.settings import PREFECT_API_URL, temporary_settings
 
-from tasks.prefect_server import free_port, start_server, wait_for_server
+from tasks.prefect_server import drain_workers, free_port, start_server, wait_for_server
 from tasks.stage_flows import exported_flow_run
 from smoke_repo import copy_checkout
 
@@ -36,6 +36,7 @@ def api_url(tmp_path_factory):
         wait_for_server(url, process=server)
         with temporary_settings({PREFECT_API_URL: url}):
             yield url
+            drain_workers()
     finally:
         server.terminate()
         server.wait(timeout=30)
