@@ -23,11 +23,10 @@ from gift_core.policies import load_policy
 from gift_core.policies.contract import PolicyContract
 from gift_core.policies.lerobot_family import LeRobotVLA, build_base, convert_to_gift
 from gift_core.sim.base import EpisodeSpec
-from gift_core.sim.registry import make_env
+from lerobot_helpers import IMAGE_SIZE, actions, tabletop_scene, trained_looking, training_batch
 
 torch.set_num_threads(1)
 REPO = Path(__file__).resolve().parent.parent
-IMAGE_SIZE = 64
 
 
 @pytest.fixture(scope="module")
@@ -54,23 +53,9 @@ def gift_dir(base_dir):
 
 @pytest.fixture(scope="module")
 def scene():
-    env = make_env("tabletop", "pick", "visual_matching", IMAGE_SIZE)
-    obs, info = env.reset(seed=7)
-    goal, _ = env.reset(seed=8)      # another scene's frame: a goal that differs from the observation
-    env.close()
-    return obs, info["instruction"], goal["image"]
+    return tabletop_scene()
 
 
-def actions(policy, obs, instruction, goal=None, steps=8, seed=3):
-    policy.eval().reset_episode(instruction, goal, seed=seed)
-    return np.stack([policy.act(obs) for _ in range(steps)])
-
-
-def trained_looking(policy):
-    """ZeroConv moved off zero, as after fine-tuning."""
-    torch.manual_seed(1)
-    torch.nn.init.normal_(policy.module.model.gift.zero_conv.weight, std=0.5)
-    return policy
 
 
 def test_the_families_implement_the_contract(base_dir, gift_dir):
@@ -104,16 +89,6 @@ def test_goal_image_is_encoded_once_per_episode(gift_dir, base_dir, scene):
         calls[name] = len(counter)
     assert calls == {"base": 3, "gift": 3 + 1}
 
-
-def training_batch(policy, dataset_root, size=2):
-    from lerobot.datasets.factory import resolve_delta_timestamps
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from torch.utils.data import default_collate
-
-    dataset = LeRobotDataset("gift/tabletop", root=dataset_root,
-                             delta_timestamps=resolve_delta_timestamps(policy.config, LeRobotDataset(
-                                 "gift/tabletop", root=dataset_root).meta))
-    return policy.preprocessor(default_collate([dataset[i] for i in range(size)]))
 
 
 def test_training_goal_is_the_episodes_last_frame_and_survives_checkpointing(gift_dir, dataset_root):
