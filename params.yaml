@@ -41,11 +41,12 @@ finetune:
   # Budget in optimiser steps, on one principle: the same per-parameter Adam travel (lr x steps) as the
   # paper's single epoch. Adam moves a parameter by about lr per step, so lr x steps bounds how far the
   # zero-initialised injection can grow: the paper's epoch of Fractal (3.8M frames at batch 256, ~14.8k
-  # steps) at lr 1e-5 gives 0.15; here 1500 steps at lr 1e-4. One tabletop epoch is only ~100 steps.
+  # steps) at lr 1e-5 gives 0.15; here 500 steps at lr 3e-4 (1500 at 1e-4 until #14: the same travel, a
+  # third of the steps). One tabletop epoch is only ~100 steps.
   # GIFT and the no-goal baseline share this section, so they get the same budget.
-  steps: 1500
+  steps: 500
   batch_size: 32
-  lr: 1.0e-4
+  lr: 3.0e-4
   checkpoint_every: 100
   precision: float32         # bfloat16 measured 0.87-1.07x here (bench/train_speed.py)
   variants: [gift, baseline]

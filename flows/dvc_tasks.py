@@ -1,33 +1,230 @@
-"""Each DVC target is one Prefect task, so the Prefect UI shows stage by stage what ran, and DVC stays the cache."""
+"""Each DVC stage is one Prefect task, so the Prefect UI shows stage by stage what ran, and DVC stays the cache.
+
+`repro` runs a set of targets' stages as the DAG that dvc.yaml defines, up to `jobs` stages at once: each is
+`dvc repro --single-item STAGE` once every stage it depends on has finished. DVC releases its repository lock
+while a stage's command runs (two `dvc repro` of independent stages overlap; only the dvc.lock updates take
+turns, `--wait-for-lock`), so on 2 cores two single-process stages (training, editors, datasets) run side by
+side instead of one after the other. One `dvc status` first skips the stages that are up to date and have no
+stage to rerun upstream, so a cached run starts no stage process. Each stage's output goes to
+logs/stages/STAGE.log as it runs.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import subprocess
+import threading
 import time
+from pathlib import Path
 
 from prefect import get_run_logger, task
+from prefect.futures import as_completed
+from tqdm.auto import tqdm
 
 from gift_core.config import Params
+
+LOG_DIR = Path("logs") / "stages"
 
 
 class StageFailed(RuntimeError):
     pass
 
 
-@task(name="dvc-repro", task_run_name="dvc repro {target}", retries=1, retry_delay_seconds=2)
-def dvc_repro(target: str) -> dict:
-    """`dvc repro TARGET`; a failure raises (Prefect retries it: a lock or a crashed worker can be transient)."""
+class _Running:
+    """The process groups of the stages running now, so that a stopped pipeline stops them all."""
+
+    def __init__(self) -> None:
+        self.processes: set[subprocess.Popen] = set()
+        self.lock = threading.Lock()
+        self.stopping = threading.Event()
+
+    @contextlib.contextmanager
+    def track(self, process: subprocess.Popen):
+        with self.lock:
+            self.processes.add(process)
+        try:
+            yield
+        finally:
+            with self.lock:
+                self.processes.discard(process)
+
+    def stop(self, signum: int) -> None:
+        self.stopping.set()
+        with self.lock:
+            for process in self.processes:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(process.pid, signum)
+
+
+RUNNING = _Running()
+
+
+def _retry_unless_stopping(task, task_run, state) -> bool:
+    return not RUNNING.stopping.is_set()
+
+
+@task(name="dvc-repro", task_run_name="dvc repro {stage}", retries=1, retry_delay_seconds=2,
+      retry_condition_fn=_retry_unless_stopping)
+def dvc_repro(stage: str, force: bool = False) -> dict:
+    """`dvc repro --single-item STAGE` in its own process group, its output in logs/stages/STAGE.log; a failure
+    raises (Prefect retries it once: a crashed worker can be transient; not after a stop)."""
     logger = get_run_logger()
+    log = LOG_DIR / f"{stage}.log"
+    log.parent.mkdir(parents=True, exist_ok=True)
+    command = ["dvc", "--wait-for-lock", "repro", "--single-item", *(["--force"] if force else []), stage]
     started = time.perf_counter()
-    result = subprocess.run(["dvc", "repro", target], capture_output=True, text=True, env=os.environ.copy())
+    with open(log, "w") as out:
+        process = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+        with RUNNING.track(process):
+            code = process.wait()
     seconds = time.perf_counter() - started
-    tail = (result.stdout + result.stderr)[-3000:]
+    text = log.read_text(errors="replace")
+    if code:
+        logger.error("dvc repro %s failed (%d), log %s:\n%s", stage, code, log, text[-3000:])
+        raise StageFailed(f"dvc repro {stage} exited {code} (log: {log}):\n{text[-3000:]}")
+    logger.info("dvc repro %s: %.1f s\n%s", stage, seconds, text[-800:])
+    return {"stage": stage, "seconds": seconds, "ran": "Running stage" in text, "log": str(log)}
+
+
+def stage_graph(targets: list[str] | None = None, root: str = ".") -> dict[str, set[str]]:
+    """stage -> the stages it depends on, over `targets` and everything upstream of them (all stages if None)."""
+    import networkx as nx
+    from dvc.repo import Repo
+
+    with Repo(root) as repo:
+        graph = repo.index.graph   # an edge goes from a stage to a stage it depends on
+        if targets:
+            wanted = set()
+            for target in targets:
+                for stage in repo.stage.collect(target):
+                    wanted |= {stage} | nx.descendants(graph, stage)
+        else:
+            wanted = set(graph.nodes)
+        return {s.addressing: {d.addressing for d in graph.successors(s)} for s in wanted}
+
+
+def changed_stages(stages: list[str], root: str = ".") -> set[str]:
+    """The stages `dvc status` finds out of date (changed dependencies, params or command, missing outputs)."""
+    import json
+
+    result = subprocess.run(["dvc", "status", "--json", *stages], cwd=root, capture_output=True, text=True)
     if result.returncode:
-        logger.error("dvc repro %s failed (%d):\n%s", target, result.returncode, tail)
-        raise StageFailed(f"dvc repro {target} exited {result.returncode}:\n{tail}")
-    logger.info("dvc repro %s: %.1f s\n%s", target, seconds, tail[-800:])
-    return {"target": target, "seconds": seconds}
+        raise StageFailed(f"dvc status exited {result.returncode}:\n{result.stderr[-3000:]}")
+    return {name.split(":")[-1] for name in json.loads(result.stdout or "{}")}
+
+
+def default_jobs() -> int:
+    """$GIFT_PIPELINE_JOBS, else one stage per core."""
+    return int(os.environ.get("GIFT_PIPELINE_JOBS") or len(os.sched_getaffinity(0)))
+
+
+def repro(targets: list[str] | None = None, jobs: int | None = None, force: bool = False) -> list[dict]:
+    """Bring `targets` (default: every stage) up to date, running up to `jobs` stages at once (see the module
+    docstring). Call it inside a flow. Returns one record per stage (`ran` False for the up-to-date ones).
+    On a failure no new stage starts, the running ones finish, and StageFailed is raised. SIGTERM / SIGINT
+    (caught when called from the main thread) reach every running stage's process group."""
+    jobs = jobs or default_jobs()
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    needs = stage_graph(targets)
+    stale = set(needs) if force else changed_stages(sorted(needs))
+    return StageScheduler(needs, stale, jobs, force).run()
+
+
+class StageScheduler:
+    """Runs a stage DAG: a stage starts once everything it depends on is done; of the ready ones, the one with
+    the most stages downstream first."""
+
+    def __init__(self, needs: dict[str, set[str]], stale: set[str], jobs: int, force: bool) -> None:
+        self.needs, self.stale, self.jobs, self.force = needs, stale, jobs, force
+        self.downstream = {stage: 0 for stage in needs}
+        for stage in needs:
+            for upstream in _ancestors(stage, needs):
+                self.downstream[upstream] += 1
+        self.pending, self.running = dict(needs), {}
+        self.results: list[dict] = []
+        self.failed: list[str] = []
+
+    def run(self) -> list[dict]:
+        self.bar = tqdm(total=len(self.needs), desc="stages", unit="stage")
+        previous = _forward_signals()
+        try:
+            while self.pending or self.running:
+                self.start_ready()
+                if not self.running:
+                    break   # a failure or a stop: nothing more starts
+                self.collect(next(as_completed(list(self.running.values()))))
+        finally:
+            self.bar.close()
+            _restore_signals(previous)
+        if RUNNING.stopping.is_set():
+            raise StageFailed(f"stopped: {sorted(self.failed)} were running; not run: {sorted(self.pending)}")
+        if self.failed or self.pending:
+            raise StageFailed(f"stage(s) failed: {self.failed}; not run: {sorted(self.pending)}")
+        return self.results
+
+    def start_ready(self) -> None:
+        """Skip the ready stages that are up to date and start the others while a slot is free, until none is
+        ready (a skipped stage can make its dependents ready)."""
+        skipped = True
+        while skipped and not self.failed and not RUNNING.stopping.is_set():
+            skipped = False
+            blocked = self.pending.keys() | self.running.keys()
+            ready = sorted((s for s, deps in self.pending.items() if not deps & blocked),
+                           key=lambda s: (-self.downstream[s], s))
+            for stage in ready:
+                reran = {r["stage"] for r in self.results if r["ran"]}
+                if stage not in self.stale and not self.needs[stage] & reran:
+                    del self.pending[stage]   # up to date, and nothing upstream of it reran
+                    self.results.append({"stage": stage, "seconds": 0.0, "ran": False, "log": None})
+                    self.bar.update()
+                    skipped = True
+                elif len(self.running) < self.jobs:
+                    del self.pending[stage]
+                    self.running[stage] = dvc_repro.submit(stage, self.force)
+
+    def collect(self, future) -> None:
+        stage = next(s for s, f in self.running.items() if f is future)
+        del self.running[stage]
+        self.bar.update()
+        try:
+            result = future.result()
+        except Exception as error:   # failed after its retry: the running ones finish, nothing new starts
+            self.failed.append(stage)
+            self.bar.write(f"FAILED {stage}: {error}")
+            return
+        self.results.append(result)
+        if result["ran"]:
+            self.bar.write(f"Running stage '{stage}': done in {result['seconds']:.0f} s (log: {result['log']})")
+
+
+def _ancestors(stage: str, needs: dict[str, set[str]]) -> set[str]:
+    """Every stage `stage` depends on, directly or not."""
+    seen, todo = set(), list(needs[stage])
+    while todo:
+        upstream = todo.pop()
+        if upstream not in seen:
+            seen.add(upstream)
+            todo.extend(needs.get(upstream, ()))
+    return seen
+
+
+def _forward_signals() -> dict:
+    RUNNING.stopping.clear()
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+
+    def forward(signum, frame):
+        RUNNING.stop(signum)
+
+    return {sig: signal.signal(sig, forward) for sig in (signal.SIGTERM, signal.SIGINT)}
+
+
+def _restore_signals(previous: dict) -> None:
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
 
 
 def ablation_targets(params: Params, family: str) -> list[str]:

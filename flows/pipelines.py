@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from prefect import flow
 
-from flows.dvc_tasks import ablation_targets, dvc_repro
+from flows.dvc_tasks import ablation_targets, repro
 from gift_core.config import load_params
 from tasks.stage_flows import exported_flow_run
 from tasks.tracking import pipeline_run
@@ -13,7 +13,7 @@ from tasks.tracking import pipeline_run
 def _run(targets: list[str], profile: str | None, run_name: str) -> list[dict]:
     params = load_params(profile=profile)
     with pipeline_run(params, run_name), exported_flow_run():   # stage flow runs nest under this one
-        return [dvc_repro(target) for target in targets]  # sequential: DVC holds one repo lock
+        return repro(targets)   # their stages, several at once (flows/dvc_tasks.py)
 
 
 @flow(name="gift-pipeline", log_prints=True)

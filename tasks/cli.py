@@ -11,7 +11,6 @@ import importlib
 import json
 import os
 import signal
-import subprocess
 import sys
 from pathlib import Path
 from typing import Optional
@@ -179,63 +178,39 @@ def use_profile(name: str, out: str = typer.Option("params.yaml", help="where to
 def pipeline(
     targets: list[str] = typer.Argument(None, help="dvc targets (default: everything)"),
     profile: Optional[str] = typer.Option(None),
-    force: bool = typer.Option(False, help="pass --force to dvc repro"),
+    force: bool = typer.Option(False, help="rerun every stage (dvc repro --force)"),
+    jobs: Optional[int] = typer.Option(None, help="stages at once (default: $GIFT_PIPELINE_JOBS, else one per core)"),
 ):
-    """`dvc repro` inside one MLflow parent run (every stage run nests under it) and one Prefect server."""
+    """The DVC stages of `targets` (default: all), up to `jobs` at once, inside one MLflow parent run (every
+    stage run nests under it) and one Prefect server."""
     from tasks.prefect_server import local_server
     from tasks.tracking import pipeline_run
 
     params = _load(None, profile)
     with local_server(), pipeline_run(params, f"pipeline-{params.profile}"):
-        command = ["dvc", "repro", *(["--force"] if force else []), *(targets or [])]
-        code = pipeline_flow(command, params.profile)
+        code = pipeline_flow(targets or None, force, jobs, params.profile)
     raise typer.Exit(code)
 
 
-class PipelineFailed(RuntimeError):
-    def __init__(self, code: int):
-        super().__init__(f"dvc repro exited {code}")
-        self.code = code
-
-
-def pipeline_flow(command: list[str], profile: str) -> int:
-    """`command` inside the flow run `gift-pipeline`, which every stage's flow run nests under."""
+def pipeline_flow(targets: list[str] | None, force: bool, jobs: int | None, profile: str) -> int:
+    """The stages inside the flow run `gift-pipeline`, which every stage's flow run nests under; 0 or 1."""
     from prefect import flow
 
+    from flows.dvc_tasks import StageFailed, repro
     from tasks.stage_flows import exported_flow_run
     from tasks.zygote import zygote_server
 
     @flow(name="gift-pipeline", flow_run_name=f"make pipeline ({profile})", log_prints=True)
-    def gift_pipeline(command: list[str]) -> int:
+    def gift_pipeline() -> list[dict]:
         with exported_flow_run(), zygote_server():   # the zygote sees the environment the stages get
-            code = call_process_group(command)
-        if code:
-            raise PipelineFailed(code)   # the flow run is Failed, the exit code is dvc's
-        return code
+            return repro(targets, jobs, force)
 
     try:
-        return gift_pipeline(command)
-    except PipelineFailed as failure:
-        return failure.code
-
-
-def call_process_group(command: list[str]) -> int:
-    """Run `command` in its own process group; SIGTERM / SIGINT to us goes to the whole group (dvc, the
-    stage process, its rollout workers), so a stopped pipeline leaves nothing running."""
-    process = subprocess.Popen(command, start_new_session=True)
-
-    def forward(signum, frame):
-        try:
-            os.killpg(process.pid, signum)
-        except ProcessLookupError:   # the group has already exited
-            pass
-
-    previous = {sig: signal.signal(sig, forward) for sig in (signal.SIGTERM, signal.SIGINT)}
-    try:
-        return process.wait()
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        gift_pipeline()
+    except StageFailed as failure:   # the flow run is Failed; the stage logs hold the details
+        typer.secho(str(failure).splitlines()[0], fg="red", err=True)
+        return 1
+    return 0
 
 
 def stage_children(client, experiment_id: str, run_id: str) -> list:
@@ -266,19 +241,33 @@ def timing(params_file: Optional[str] = typer.Option(None, "--params"),
         parent, children = next(((r, c) for r, c in found if c), (None, []))
         if parent is None:
             raise typer.BadParameter("no pipeline run with stage runs recorded yet")
-    seconds, counts = defaultdict(float), defaultdict(int)
+    seconds, counts, spans = defaultdict(float), defaultdict(int), []
     for child in children:
         if child.info.end_time:
             seconds[child.data.tags["stage"]] += (child.info.end_time - child.info.start_time) / 1000
             counts[child.data.tags["stage"]] += 1
+            spans.append((child.info.start_time / 1000, child.info.end_time / 1000))
     end = parent.info.end_time or max([r.info.end_time or 0 for r in children], default=parent.info.start_time)
     total = max((end - parent.info.start_time) / 1000, 1e-9)
-    typer.echo(f"pipeline run {parent.info.run_id} ({parent.info.run_name}): {total / 60:.1f} min wall")
+    busy, stage_seconds = covered_seconds(spans), sum(seconds.values())
+    typer.echo(f"pipeline run {parent.info.run_id} ({parent.info.run_name}): {total / 60:.1f} min wall; "
+               f"{stage_seconds / 60:.1f} stage-minutes, {stage_seconds / max(busy, 1e-9):.2f} stages at once "
+               f"on average while any ran")
     typer.echo(f"{'stage':<18}{'runs':>5}{'minutes':>9}{'share':>7}")
     for stage, value in sorted(seconds.items(), key=lambda kv: -kv[1]):
-        typer.echo(f"{stage:<18}{counts[stage]:>5}{value / 60:>9.1f}{100 * value / total:>6.0f}%")
-    typer.echo(f"{'(outside stages)':<18}{'':>5}{(total - sum(seconds.values())) / 60:>9.1f}"
-               f"{100 * (1 - sum(seconds.values()) / total):>6.0f}%  process start-up, DVC hashing")
+        typer.echo(f"{stage:<18}{counts[stage]:>5}{value / 60:>9.1f}{100 * value / max(stage_seconds, 1e-9):>6.0f}%")
+    typer.echo(f"{'(no stage running)':<18}{'':>5}{(total - busy) / 60:>9.1f}{'':>7}  of the wall time: start-up, "
+               f"DVC, the scheduler")
+
+
+def covered_seconds(spans: list[tuple[float, float]]) -> float:
+    """Length of the union of (start, end) intervals: the wall time during which any stage ran."""
+    covered, reach = 0.0, float("-inf")
+    for start, end in sorted(spans):
+        if end > reach:
+            covered += end - max(start, reach)
+            reach = end
+    return covered
 
 
 def runs_view_url(base: str, experiment_id: str) -> str:

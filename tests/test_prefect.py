@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -105,3 +106,99 @@ def test_stage_flow_runs_nest_under_the_pipeline_flow_run(api_url):
         logs = client.read_logs(LogFilter(flow_run_id=LogFilterFlowRunId(any_=[child.id])))
         assert any(log.level == 20 and "Beginning subflow run" in log.message for log in logs), \
             [log.message for log in logs]
+
+
+# ---- the stage scheduler (flows/dvc_tasks.repro): real DVC stages as Prefect tasks, several at once ----
+
+STAMP = "python -c \"import sys,time; s=time.time(); time.sleep({sleep}); open(sys.argv[1],'w').write(f'{{s}} {{time.time()}}')\" {out}"
+
+
+def dvc_repo(root: Path, stages: dict[str, dict]) -> Path:
+    """A DVC repository (no git) whose dvc.yaml holds `stages`."""
+    import yaml
+
+    root.mkdir(parents=True)
+    subprocess.run(["dvc", "init", "--no-scm", "-q"], cwd=root, check=True)
+    (root / "dvc.yaml").write_text(yaml.safe_dump({"stages": stages}))
+    return root
+
+
+def span(path: Path) -> tuple[float, float]:
+    start, end = map(float, path.read_text().split())
+    return start, end
+
+
+@flow(name="repro-test")
+def repro_flow(jobs: int, force: bool = False) -> list[dict]:
+    from flows.dvc_tasks import repro
+
+    return repro(jobs=jobs, force=force)
+
+
+def test_independent_stages_run_side_by_side_and_a_dependent_waits(api_url, tmp_path, monkeypatch):
+    repo = dvc_repo(tmp_path / "repo", {
+        "a": {"cmd": STAMP.format(sleep=3, out="a.txt"), "outs": ["a.txt"]},
+        "b": {"cmd": STAMP.format(sleep=3, out="b.txt"), "outs": ["b.txt"]},
+        "c": {"cmd": STAMP.format(sleep=0, out="c.txt"), "deps": ["a.txt", "b.txt"], "outs": ["c.txt"]}})
+    monkeypatch.chdir(repo)
+    results = {r["stage"]: r for r in repro_flow(jobs=2)}
+    assert all(results[s]["ran"] for s in "abc"), results
+    (a0, a1), (b0, b1), (c0, _) = span(repo / "a.txt"), span(repo / "b.txt"), span(repo / "c.txt")
+    assert max(a0, b0) < min(a1, b1), "a and b did not overlap"
+    assert c0 >= max(a1, b1), "c started before the stages it depends on had finished"
+    assert "Running stage 'a'" in (repo / "logs" / "stages" / "a.log").read_text()
+    assert subprocess.run(["dvc", "status", "-q"], cwd=repo).returncode == 0   # dvc.lock holds all three
+
+    started = time.perf_counter()
+    again = repro_flow(jobs=2)
+    assert not any(r["ran"] for r in again) and time.perf_counter() - started < 15, again   # no stage process
+
+    repro_flow(jobs=1, force=True)
+    (a0, a1), (b0, b1) = span(repo / "a.txt"), span(repo / "b.txt")
+    assert a1 <= b0 or b1 <= a0, "jobs=1 ran two stages at once"
+
+
+def test_a_failed_stage_stops_what_depends_on_it(api_url, tmp_path, monkeypatch):
+    from flows.dvc_tasks import StageFailed
+
+    repo = dvc_repo(tmp_path / "repo", {
+        "a": {"cmd": "python -c 'import sys; sys.exit(3)'", "outs": ["a.txt"]},
+        "b": {"cmd": STAMP.format(sleep=1, out="b.txt"), "outs": ["b.txt"]},
+        "c": {"cmd": STAMP.format(sleep=0, out="c.txt"), "deps": ["a.txt", "b.txt"], "outs": ["c.txt"]}})
+    monkeypatch.chdir(repo)
+    with pytest.raises(StageFailed, match=r"failed: \['a'\]; not run: \['c'\]"):
+        repro_flow(jobs=2)
+    assert (repo / "b.txt").exists() and not (repo / "c.txt").exists()
+    assert "exited with 3" in (repo / "logs" / "stages" / "a.log").read_text()
+
+
+STOP_SCRIPT = """
+from prefect import flow
+from flows.dvc_tasks import repro
+print("started", flush=True)
+flow(name="repro-stop")(lambda: repro(jobs=2))()
+"""
+
+
+def test_sigterm_to_the_pipeline_stops_every_running_stage(api_url, tmp_path):
+    import psutil
+
+    repo = dvc_repo(tmp_path / "repo", {name: {"cmd": "sleep 300", "outs": [f"{name}.txt"]} for name in "ab"})
+    (tmp_path / "stop.py").write_text(STOP_SCRIPT)
+    pipeline = subprocess.Popen([sys.executable, str(tmp_path / "stop.py")], cwd=repo, env=stage_env(api_url),
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert pipeline.stdout.readline().strip() == "started"
+        deadline, sleepers = time.time() + 60, []
+        while len(sleepers) < 2 and time.time() < deadline:
+            sleepers = [c for c in psutil.Process(pipeline.pid).children(recursive=True) if c.name() == "sleep"]
+            time.sleep(0.2)
+        assert len(sleepers) == 2, "the two stages never started"
+        pipeline.send_signal(signal.SIGTERM)
+        output = pipeline.communicate(timeout=60)[0]
+        assert pipeline.returncode != 0 and "StageFailed: stopped: ['a', 'b'] were running" in output, output[-3000:]
+        gone, alive = psutil.wait_procs(sleepers, timeout=10)
+        assert not alive, f"left running: {[p.pid for p in alive]}"
+    finally:
+        if pipeline.poll() is None:
+            pipeline.kill()

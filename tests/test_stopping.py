@@ -1,4 +1,4 @@
-"""Stopping a run: SIGTERM to a stage or to the pipeline leaves no process behind."""
+"""Stopping a run: SIGTERM to a stage leaves no process behind (to the pipeline: tests/test_prefect.py)."""
 
 import os
 import signal
@@ -55,26 +55,3 @@ def test_sigterm_tears_the_rollout_workers_down(tmp_path):
     finally:
         if stage.poll() is None:
             stage.kill()
-
-
-PIPELINE_SCRIPT = """
-import sys
-from tasks.cli import call_process_group
-print("started", flush=True)
-sys.exit(call_process_group(["bash", "-c", "sleep 300 & sleep 300 & wait"]))
-"""
-
-
-def test_sigterm_to_the_pipeline_stops_its_whole_process_group(tmp_path):
-    pipeline = start_script(tmp_path / "pipeline.py", PIPELINE_SCRIPT)
-    try:
-        assert pipeline.stdout.readline().strip() == "started"
-        sleepers = wait_for_children(pipeline.pid, lambda c: c.name() == "sleep", 2, 30)
-        assert len(sleepers) == 2
-        pipeline.send_signal(signal.SIGTERM)
-        pipeline.wait(timeout=30)
-        gone, alive = psutil.wait_procs(sleepers, timeout=10)
-        assert not alive, f"left running: {[p.pid for p in alive]}"
-    finally:
-        if pipeline.poll() is None:
-            pipeline.kill()
