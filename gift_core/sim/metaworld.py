@@ -1,8 +1,8 @@
 """Meta-World (PyPI `metaworld` 3.x) behind the benchmark contract: ten MT10-style tasks, scripted experts.
 
 Look: the `corner2` camera moved closer to the table as in lerobot's integration, rendered by our
-own `mujoco.Renderer` at `image_size` px with shadows, reflections and multisampling off (speed), then
-flipped on both axes (that camera renders upside down). Gymnasium's MujocoRenderer is not used: it
+own `mujoco.Renderer` (one per task, shared by its envs: gift_core/sim/render.py) at `image_size` px
+with shadows, reflections and multisampling off (speed), then flipped on both axes (that camera renders upside down). Gymnasium's MujocoRenderer is not used: it
 never makes its GL context current, so an env built after another was closed renders black frames.
 
 Seeding: `reset(seed=s)` seeds the env's own generator, which draws the task variation (object and
@@ -26,6 +26,7 @@ import numpy as np
 from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
 from gift_core.sim.base import SETTINGS, ExpertPolicy, action_space, checked_action, observation_space
+from gift_core.sim.render import render, shared_renderer
 
 # task -> (instruction, scripted expert class in metaworld.policies). The instructions are lerobot's
 # TASK_DESCRIPTIONS (lerobot/envs/metaworld_config.json, the same in 0.4.4 and 0.6.1). The tasks are Meta-World's MT10 with
@@ -49,6 +50,11 @@ CAMERA_POS = (0.75, 0.075, 0.7)      # lerobot's closer placement of corner2
 WRIST_CAMERA = "gripperPOV"
 STATE_DIM = 8                        # hand xyz, gripper opening, zero padding
 MAX_EPISODE_STEPS = 150              # the experts need at most 92 (seeds 100000+, 4 tasks)
+
+def _fast_look(renderer: mujoco.Renderer) -> None:
+    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False   # no visible change, faster
+
 
 class MetaWorldEnv(gym.Env):
     """One Meta-World task with image + state observations and 7-D actions."""
@@ -80,9 +86,7 @@ class MetaWorldEnv(gym.Env):
         model.vis.quality.offsamples = 0
         self._base_look = (model.light_diffuse.copy(), model.vis.headlight.ambient.copy(), model.mat_rgba.copy())
 
-        self._renderer = mujoco.Renderer(model, image_size, image_size)
-        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
-        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False   # no visible change, faster
+        self.image_size = image_size
         self.raw_obs: np.ndarray | None = None
         self._steps = 0
 
@@ -90,8 +94,9 @@ class MetaWorldEnv(gym.Env):
         self.action_space = action_space()
 
     def _render(self, camera: str) -> np.ndarray:
-        self._renderer.update_scene(self._env.data, camera=camera)
-        return self._renderer.render()
+        """A frame by the renderer the envs of this task share (gift_core/sim/render.py)."""
+        renderer = shared_renderer(("metaworld", self.task), self._env.model, self.image_size, _fast_look)
+        return render(renderer, self._env.model, self._env.data, camera)
 
     def observation(self, render: bool = True) -> dict:
         """The current observation; render=False leaves the camera images out (state only)."""
@@ -138,7 +143,6 @@ class MetaWorldEnv(gym.Env):
         return self.observation(render), float(reward), success, truncated, self._info(success)
 
     def close(self) -> None:
-        self._renderer.close()
         self._env.close()
 
 

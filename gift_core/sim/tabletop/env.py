@@ -7,6 +7,7 @@ import mujoco
 import numpy as np
 
 from gift_core.sim.base import SETTINGS, action_space, checked_action
+from gift_core.sim.render import render, shared_renderer
 from gift_core.sim.tabletop import scene
 from gift_core.sim.tabletop.scene import shape_of
 from gift_core.sim.tabletop.tasks import FAMILIES, SUCCESS, TaskInstance, sample_colors, sample_task, well_posed
@@ -107,9 +108,10 @@ class TabletopEnv(gym.Env):
         self.render_mode = "rgb_array"
 
         layout = self.family.layout
-        self.model = mujoco.MjModel.from_xml_string(scene.build_scene_xml(layout, self.variant, image_size))
+        xml = scene.build_scene_xml(layout, self.variant, image_size)
+        self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
-        self.renderer = mujoco.Renderer(self.model, image_size, image_size)
+        self._scene = ("tabletop", xml)   # envs of one scene share a renderer (gift_core/sim/render.py)
         self._finger_geoms = {self.model.geom("finger_l").id, self.model.geom("finger_r").id}
         self._grip_site = self.model.site("grip").id
         self._hand_body = self.model.body("hand").id
@@ -224,8 +226,12 @@ class TabletopEnv(gym.Env):
     def render(self) -> np.ndarray:
         return self._render("front")
 
+    @property
+    def renderer(self) -> mujoco.Renderer:
+        return shared_renderer(self._scene, self.model, self.image_size)
+
     def close(self):
-        self.renderer.close()
+        pass   # the renderer is shared by the scene's envs (closed by gift_core/sim/render.py)
 
     # ---- internals ----
 
@@ -233,8 +239,7 @@ class TabletopEnv(gym.Env):
         return {"instruction": self.task.instruction, "task": self.family.name, "success": bool(success)}
 
     def _render(self, camera: str) -> np.ndarray:
-        self.renderer.update_scene(self.data, camera=camera)
-        return self.renderer.render()
+        return render(self.renderer, self.model, self.data, camera)
 
     def observation(self, render: bool = True) -> dict:
         """The current observation; render=False leaves the camera images out (state only)."""
