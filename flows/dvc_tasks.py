@@ -117,7 +117,8 @@ def changed_stages(stages: list[str], root: str = ".") -> set[str]:
 
 def default_jobs() -> int:
     """$GIFT_PIPELINE_JOBS, else one stage per core."""
-    return int(os.environ.get("GIFT_PIPELINE_JOBS") or len(os.sched_getaffinity(0)))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return int(os.environ.get("GIFT_PIPELINE_JOBS") or cores)
 
 
 def repro(targets: list[str] | None = None, jobs: int | None = None, force: bool = False) -> list[dict]:

@@ -131,6 +131,10 @@ def info(params_file: Optional[str] = typer.Option(None, "--params"), profile: O
     typer.echo(f"gift profile={params.profile} params_hash={params.hash()}")
     typer.echo(f"python {sys.version.split()[0]}  torch {torch.__version__}  mujoco {mujoco.__version__}")
     typer.echo("stage environment: " + "  ".join(f"{key}={os.environ[key]}" for key in STAGE_ENV))
+    from flows.dvc_tasks import default_jobs
+
+    typer.echo(f"gift pipeline: {default_jobs()} stages at once ($GIFT_PIPELINE_JOBS), "
+               f"{os.environ.get('GIFT_TORCH_THREADS', '1')} torch thread(s) per stage process ($GIFT_TORCH_THREADS)")
     typer.echo(f"backbones: {', '.join(params.backbones)}")
     for name, bench in params.benchmarks.items():
         typer.echo(f"benchmark {name}: {len(bench.task_families)} task families x {bench.episodes_per_task} demos, "
