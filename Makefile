@@ -19,7 +19,7 @@ PREFECT_PORT ?= 4200
 MLFLOW_PORT ?= 5000
 
 help:
-	@echo "make pipeline  install (once) and run dvc repro on the embedded default"
+	@echo "make pipeline  install (once) and run every DVC stage of the embedded default, one per core at once"
 	@echo "make test      install (once) and run the test suite"
 	@echo "make test-fast the fast unit tests only"
 	@echo "make bench     run the bench/ scripts"

@@ -1,5 +1,6 @@
-"""kill -9: the smoke pipeline SIGKILLed at several points (no handler runs) and `dvc repro` run again each time
-ends with the metrics of an uninterrupted run (the `smoke` fixture) and no partial file anywhere."""
+"""kill -9: `dvc repro` of the smoke pipeline's editor-goal evaluation (dataset, editor, goals, pretrain, GIFT
+fine-tune, evaluation: every kind of write) SIGKILLed at several points (no handler runs) and run again each
+time ends with the metrics of an uninterrupted run (the `smoke` fixture) and no partial file anywhere."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from smoke_repo import kill_group, make_smoke_repo, run, spawn_group, stage_metr
 pytestmark = pytest.mark.slow
 
 OUTPUT_DIRS = ("data", "models", "goals", "metrics")
+TARGET = "evaluate_editor@mini-cogact-tabletop-ours"   # 9 of the smoke pipeline's 24 stages, one evaluation
 LEFTOVER_MARKS = (".partial-", ".tmp-", ".old")
 
 
@@ -41,7 +43,7 @@ KILL_POINTS = [
     ("inside a training step", lambda repo, log, _: running(log, "pretrain@")
      and any((repo / "models" / "policies").glob("*/*-base")), 2.0),
     ("inside a goal write", lambda repo, log, before: sidecars(repo, "ours-42") > before, 0.0),
-    ("inside an evaluation", lambda repo, log, _: running(log, "evaluate@"), 4.0),
+    ("inside an evaluation", lambda repo, log, _: running(log, "evaluate"), 4.0),
 ]
 
 
@@ -54,7 +56,7 @@ def test_sigkill_at_several_points_then_repro_matches_an_uninterrupted_run(smoke
     while remaining:
         log = tmp_path / f"repro-{len(report)}.log"
         before = sidecars(repo, "ours-42")
-        process = spawn_group(["dvc", "repro"], repo, env, log)
+        process = spawn_group(["dvc", "repro", TARGET], repo, env, log)
         deadline, reached = time.time() + 900, None
         while process.poll() is None and reached is None and time.time() < deadline:
             reached = next((point for point in remaining if point[1](repo, log, before)), None)
@@ -67,12 +69,14 @@ def test_sigkill_at_several_points_then_repro_matches_an_uninterrupted_run(smoke
         kill_group(process)
         remaining.remove(reached)
         report.append({"point": name, "left": leftovers(repo)})
-    final = run(["dvc", "repro"], repo, env, timeout=1200)
+    final = run(["dvc", "repro", TARGET], repo, env, timeout=1200)
     seconds = time.perf_counter() - started
     summary = {"seconds": round(seconds, 1), "kills": report, "not_reached": [p[0] for p in remaining]}
     print(json.dumps(summary, indent=1))
     (tmp_path / "kill-report.json").write_text(json.dumps(summary, indent=1))
     assert len(report) >= 3, report
-    assert "Running stage" not in run(["dvc", "repro"], repo, env).stdout, final.stdout   # and it is all done
+    assert "Running stage" not in run(["dvc", "repro", TARGET], repo, env).stdout, final.stdout   # all done
     assert leftovers(repo) == [], leftovers(repo)
-    assert stage_metrics(repo) == smoke["metrics"]
+    metrics = stage_metrics(repo)
+    assert "metrics/evaluate/mini-cogact-gift-tabletop-ours-42.json" in metrics, sorted(metrics)
+    assert metrics == {name: smoke["metrics"][name] for name in metrics}

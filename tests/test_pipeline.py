@@ -127,6 +127,6 @@ def test_served_deployment_run_completes(smoke):
 
 
 def test_flow_runs_without_a_server(smoke):
-    code = "from flows.pipelines import gift_seeds; r = gift_seeds(); print('TARGETS', [x['target'] for x in r])"
+    code = "from flows.pipelines import gift_seeds; r = gift_seeds(); print('STAGES', [x['stage'] for x in r])"
     result = _run([sys.executable, "-c", code], smoke["repo"], smoke["env"], timeout=600)
-    assert "TARGETS" in result.stdout and "report" in result.stdout
+    assert "STAGES" in result.stdout and "'report'" in result.stdout, result.stdout
