@@ -117,8 +117,12 @@ def changed_stages(stages: list[str], root: str = ".") -> set[str]:
 
 def default_jobs() -> int:
     """$GIFT_PIPELINE_JOBS, else one stage per core."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    return int(os.environ.get("GIFT_PIPELINE_JOBS") or cores)
+    value = os.environ.get("GIFT_PIPELINE_JOBS")
+    if not value:
+        return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    if not value.isdigit() or int(value) < 1:
+        raise ValueError(f"GIFT_PIPELINE_JOBS must be a whole number >= 1, got {value!r}")
+    return int(value)
 
 
 def repro(targets: list[str] | None = None, jobs: int | None = None, force: bool = False) -> list[dict]:

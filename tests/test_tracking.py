@@ -106,3 +106,22 @@ def test_info_names_the_stage_environment_and_the_store(clone, monkeypatch):
     assert result.exit_code == 0, result.output
     assert "MUJOCO_GL=egl" in result.output and "HF_HUB_OFFLINE=1" in result.output
     assert f"artifacts mlflow/artifacts -> {clone / 'mlflow' / 'artifacts'}" in result.output
+
+
+def test_covered_seconds_counts_overlapping_stages_once():
+    from tasks.cli import covered_seconds
+
+    assert covered_seconds([(0, 10), (5, 12), (20, 25)]) == 17
+    assert covered_seconds([(3, 4), (0, 10)]) == 10 and covered_seconds([]) == 0
+
+
+def test_pipeline_jobs_come_from_the_environment_and_are_checked(monkeypatch):
+    from flows.dvc_tasks import default_jobs
+
+    monkeypatch.setenv("GIFT_PIPELINE_JOBS", "3")
+    assert default_jobs() == 3
+    monkeypatch.setenv("GIFT_PIPELINE_JOBS", "two")
+    with pytest.raises(ValueError, match="GIFT_PIPELINE_JOBS must be a whole number >= 1, got 'two'"):
+        default_jobs()
+    monkeypatch.delenv("GIFT_PIPELINE_JOBS")
+    assert default_jobs() >= 1
