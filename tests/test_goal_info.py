@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from gift_core import goal_info
@@ -53,6 +54,7 @@ def tuned(episodes, features, shuffle_goals: bool, tmp_path):
     return policy
 
 
+@pytest.mark.slow   # two 30-epoch trainings: ~10 s, a twelfth of the fast suite
 def test_goal_information_separates_informed_from_shuffled_training(tmp_path):
     train, train_features = goal_decides_action(24, seed=0)
     held_out, held_out_features = goal_decides_action(8, seed=1)

@@ -15,6 +15,8 @@ import pytest
 from smoke_repo import copy_checkout, make_smoke_repo, run
 from tasks.zygote import start_zygote
 
+pytestmark = pytest.mark.slow   # the zygote's preload (torch, lerobot, diffusers, ...) costs ~12 s before its first fork
+
 
 def cpu_seconds_of(command: list[str], repo: Path, env: dict, **options) -> tuple[subprocess.CompletedProcess, float]:
     """Run command; returns its result and the CPU seconds the process itself used (not a zygote child's)."""
