@@ -150,6 +150,7 @@ class StageScheduler:
                 self.downstream[upstream] += 1
         self.pending, self.running = dict(needs), {}
         self.results: list[dict] = []
+        self.reran: set[str] = set()   # the stages whose command ran (their dependents must ask DVC)
         self.failed: list[str] = []
 
     def run(self) -> list[dict]:
@@ -180,8 +181,7 @@ class StageScheduler:
             ready = sorted((s for s, deps in self.pending.items() if not deps & blocked),
                            key=lambda s: (-self.downstream[s], s))
             for stage in ready:
-                reran = {r["stage"] for r in self.results if r["ran"]}
-                if stage not in self.stale and not self.needs[stage] & reran:
+                if stage not in self.stale and not self.needs[stage] & self.reran:
                     del self.pending[stage]   # up to date, and nothing upstream of it reran
                     self.results.append({"stage": stage, "seconds": 0.0, "ran": False, "log": None})
                     self.bar.update()
@@ -202,6 +202,7 @@ class StageScheduler:
             return
         self.results.append(result)
         if result["ran"]:
+            self.reran.add(stage)
             self.bar.write(f"Running stage '{stage}': done in {result['seconds']:.0f} s (log: {result['log']})")
 
 
