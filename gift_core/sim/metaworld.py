@@ -2,8 +2,9 @@
 
 Look: the `corner2` camera moved closer to the table as in lerobot's integration, rendered by our
 own `mujoco.Renderer` (one per task, shared by its envs: gift_core/sim/render.py) at `image_size` px
-with shadows, reflections and multisampling off (speed), then flipped on both axes (that camera renders upside down). Gymnasium's MujocoRenderer is not used: it
-never makes its GL context current, so an env built after another was closed renders black frames.
+with shadows, reflections and multisampling off (speed), then flipped on both axes (that camera renders
+upside down). Gymnasium's MujocoRenderer is not used: it never makes its GL context current, so an env
+built after another was closed renders black frames.
 
 Seeding: `reset(seed=s)` seeds the env's own generator, which draws the task variation (object and
 goal positions, `_last_rand_vec`), so the same seed gives byte-identical frames and states.
