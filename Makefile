@@ -41,11 +41,14 @@ setup: system-deps
 pipeline: setup
 	$(RUN) python -m tasks.cli pipeline
 
+# TESTS picks what to run, e.g. make test TESTS="tests/test_report.py -k rows"
+TESTS ?= tests
+
 test: setup
-	$(RUN) python -m pytest -q -p no:cacheprovider tests
+	$(RUN) python -m pytest -q -p no:cacheprovider $(TESTS)
 
 test-fast: setup
-	$(RUN) python -m pytest -q -m "not slow" tests
+	$(RUN) python -m pytest -q -m "not slow" $(TESTS)
 
 bench: setup
 	@for b in bench/*.py; do echo "== $$b"; $(RUN) python $$b || exit 1; done
