@@ -10,7 +10,9 @@ per-token linear, so a fresh GIFT policy acts exactly like its base. F_g is enco
 The hook: the backbone's `embed_image` is wrapped per instance. The image preparation tags the goal camera's
 prepared tensor with F_g; the wrapper adds the goal term only for a tagged tensor, so a re-run of embed_image
 (gradient checkpointing in backward) sees the same tag, with no per-call state. The GIFT weights live under
-`model.gift` (π0's loader prefixes keys that don't start with `model.`), LoRA, when on, inside the VLM.
+`model.gift` (π0's loader prefixes keys that don't start with `model.`), LoRA, when on, inside the VLM's language
+model or the action expert's transformer (`lora_on`). Proj_g and ZeroConv take the projector's device and dtype
+(a bf16 VLM gives a bf16 goal path), and the goal image goes to the vision tower's device.
 """
 
 from __future__ import annotations
@@ -31,6 +33,9 @@ GOAL_OFFSET = 1_000_000
 GOAL_TAG = "_gift_goal_features"   # attribute on a prepared image tensor: F_g for that camera
 GIFT_PREFIX = "model.gift."
 LORA_MARK = "lora_"
+# where LoRA goes: the VLM's language model, or the action expert's transformer (the paper's π0.5 recipe: its own
+# weights are then frozen, LoRA trains in their place)
+LORA_HOMES = ("vlm", "action_expert")
 
 
 @dataclass
@@ -39,14 +44,17 @@ class GiftFields:
     # the camera GIFT injects the goal into (the third-person view); None: the first image feature
     goal_camera: str | None = None
     semantic_contrast: bool = True      # Proj_g sees F_g - F_t (False: F_g, the ablation)
-    lora_rank: int = 0                  # > 0: peft LoRA on the VLM's language model (the paper's pi0.5 recipe)
+    lora_rank: int = 0                  # > 0: peft LoRA of this rank in `lora_on`
     lora_alpha: float = 16.0
     lora_targets: list[str] = field(default_factory=lambda: ["q_proj", "v_proj"])
+    lora_on: str = "vlm"                # one of LORA_HOMES
 
     def __post_init__(self):
         super().__post_init__()
         if self.lora_rank < 0:
             raise ValueError(f"lora_rank must be >= 0, got {self.lora_rank}")
+        if self.lora_on not in LORA_HOMES:
+            raise ValueError(f"lora_on must be one of {LORA_HOMES}, got {self.lora_on!r}")
 
     @property
     def observation_delta_indices(self) -> list:
@@ -59,10 +67,12 @@ class GoalInjection(nn.Module):
 
     def __init__(self, projector: nn.Module, semantic_contrast: bool = True) -> None:
         super().__init__()
-        dim = [m for m in projector.modules() if isinstance(m, nn.Linear)][-1].out_features
+        last = [m for m in projector.modules() if isinstance(m, nn.Linear)][-1]
         self.semantic_contrast = semantic_contrast
         self.proj_g = copy.deepcopy(projector).requires_grad_(True)
-        self.zero_conv = nn.Linear(dim, dim)
+        # the projector's device and dtype (a bf16 VLM: bf16 Proj_g, so a bf16 ZeroConv)
+        self.zero_conv = nn.Linear(last.out_features, last.out_features, device=last.weight.device,
+                                   dtype=last.weight.dtype)
         nn.init.zeros_(self.zero_conv.weight)
         nn.init.zeros_(self.zero_conv.bias)
 
@@ -84,8 +94,9 @@ def module_parameters(root: nn.Module, names) -> list[nn.Parameter]:
 class GiftPolicy:
     """GIFT on a lerobot policy class, mixed in before it (`class GiftXPolicy(GiftPolicy, XPolicy)`).
 
-    A family names, as paths under `policy.model`: PROJECTOR (Proj_o), TEXT_MODEL (LoRA's home), EMBED_OWNER
-    (whose `embed_image` is wrapped), EXPERT_MODULES (the action expert and its projections); and gives
+    A family names, as paths under `policy.model`: PROJECTOR (Proj_o), TEXT_MODEL (the VLM's language model),
+    EMBED_OWNER (whose `embed_image` is wrapped), EXPERT_MODULES (the action expert's transformer first, then its
+    projections); and gives
     `embed_image_with_goal(owner, injection, image)`, `vision_features(pixels)` (F_t) and `base_images(batch)`
     (the base class's image preparation)."""
 
@@ -102,9 +113,10 @@ class GiftPolicy:
         if config.lora_rank:
             from peft import LoraConfig, inject_adapter_in_model
 
+            home = self.EXPERT_MODULES[0] if config.lora_on == "action_expert" else self.TEXT_MODEL
             inject_adapter_in_model(LoraConfig(r=config.lora_rank, lora_alpha=config.lora_alpha,
                                                target_modules=list(config.lora_targets)),
-                                    self.model.get_submodule(self.TEXT_MODEL))
+                                    self.model.get_submodule(home))
         self.goal_camera = config.goal_camera or next(iter(config.image_features))
         if self.goal_camera not in config.image_features:
             raise ValueError(f"goal_camera {self.goal_camera!r} is not an image feature {list(config.image_features)}")
@@ -115,11 +127,13 @@ class GiftPolicy:
 
     # ---- what GIFT trains ---------------------------------------------------------------------------
     def gift_parameter_groups(self) -> dict[str, list[nn.Parameter]]:
-        """Proj_g, ZeroConv, the action expert with its in/out projections, and LoRA when on."""
+        """Proj_g, ZeroConv, the action expert with its in/out projections, and LoRA when on. With LoRA on the
+        action expert, the expert's transformer trains through LoRA only (its own weights stay frozen)."""
+        lora = [p for name, p in self.named_parameters() if LORA_MARK in name]
+        expert = self.EXPERT_MODULES[1:] if lora and self.config.lora_on == "action_expert" else self.EXPERT_MODULES
         groups = {"proj_g": list(self.model.gift.proj_g.parameters()),
                   "injection": list(self.model.gift.zero_conv.parameters()),
-                  "action_expert": module_parameters(self.model, self.EXPERT_MODULES)}
-        lora = [p for name, p in self.named_parameters() if LORA_MARK in name]
+                  "action_expert": module_parameters(self.model, expert)}
         if lora:
             groups["lora"] = lora
         return groups
@@ -135,8 +149,20 @@ class GiftPolicy:
 
     @torch.no_grad()
     def encode_goal(self, goal: torch.Tensor) -> torch.Tensor:
-        """F_g: the goal image through the policy's own image preparation and the (frozen) vision tower."""
+        """F_g: the goal image (moved to the model's device) through the policy's own image preparation and the
+        (frozen) vision tower. SmolVLA's image preparation keeps a tensor where it is, π's moves it."""
+        goal = goal.to(self.model.gift.zero_conv.weight.device)
         return self.vision_features(self.base_images({self.goal_camera: goal})[0][0])
+
+    def forward(self, batch, *args, **kwargs):
+        """The training loss: the goal camera must hold (frame t, goal frame), as the config's delta indices give;
+        a batch without that frame axis raises (it would otherwise train on a stale episode goal)."""
+        goal = batch.get(self.goal_camera)
+        if goal is None or goal.ndim != 5:
+            raise ValueError(f"a GIFT training batch needs the goal camera {self.goal_camera!r} as (B, frames, C, H, "
+                             f"W) with the goal as the last frame, got {None if goal is None else tuple(goal.shape)}: "
+                             "read the dataset with the policy config's delta indices (observation_delta_indices)")
+        return super().forward(batch, *args, **kwargs)
 
     def gift_preprocessor(self, preprocessor):
         """The base checkpoint's preprocessor as this GIFT policy needs it (a family may add a step)."""

@@ -113,6 +113,62 @@ def test_training_goal_is_the_episodes_last_frame_and_survives_checkpointing(gif
     assert torch.allclose(zero_conv_grad(), plain)   # the re-run in backward carried the goal tag
 
 
+def test_a_training_batch_without_the_frame_axis_raises(gift_dir, dataset_root, scene):
+    """Not the episode goal of an earlier reset: the goal camera must carry (frame t, goal frame)."""
+    obs, instruction, goal = scene
+    policy = LeRobotVLA.from_pretrained(gift_dir)
+    policy.reset_episode(instruction, goal)          # an episode goal the loss could silently fall back to
+    batch = training_batch(policy.train(), dataset_root)
+    batch["observation.image"] = batch["observation.image"][:, 0]
+    with pytest.raises(ValueError, match="GIFT training batch needs the goal camera"):
+        policy.compute_loss(batch, torch.Generator().manual_seed(0))
+
+
+def test_the_goal_image_follows_the_model_to_its_device(gift_dir, scene):
+    """SmolVLA's image preparation leaves a tensor where it is: a CPU goal must still reach the vision tower on the
+    model's device (the meta device stands in for CUDA; the tower's input is read, then the forward stopped, since
+    transformers' SigLIP cannot run on meta)."""
+    from gift_core.policies.lerobot_family import image_tensor
+
+    class Reached(Exception):
+        pass
+
+    policy = LeRobotVLA.from_pretrained(gift_dir).module.to("meta")
+    reached = []
+
+    def record(module, args, kwargs):
+        reached.append(kwargs["pixel_values"].device.type)
+        raise Reached
+
+    policy.model.vlm_with_expert.get_vlm_model().vision_model.register_forward_pre_hook(record, with_kwargs=True)
+    with pytest.raises(Reached):
+        policy.reset(goal=image_tensor(scene[2])[None])
+    assert reached == ["meta"]
+
+
+def test_a_bf16_vlm_gives_a_bf16_goal_path_that_resets_and_acts(dataset_root, scene, tmp_path):
+    """load_vlm_weights=True loads the VLM in bf16 (as from the hub): Proj_g, its copy, and ZeroConv follow it."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+    from transformers import AutoConfig, SmolVLMForConditionalGeneration
+
+    from lerobot_policy_gift.tiny_vlm import POLICY_FIELDS, write_tiny_smolvlm
+
+    vlm = write_tiny_smolvlm(tmp_path / "vlm")
+    torch.manual_seed(0)
+    SmolVLMForConditionalGeneration(AutoConfig.from_pretrained(vlm)).save_pretrained(vlm)   # random weights
+    config = PreTrainedConfig.get_choice_class("gift_smolvla")(
+        vlm_model_name=str(vlm), load_vlm_weights=True, device="cpu", chunk_size=8, n_action_steps=4, **POLICY_FIELDS)
+    meta = LeRobotDatasetMetadata("gift/tabletop", root=dataset_root)
+    policy = make_policy(config, ds_meta=meta)
+    assert policy.model.gift.proj_g.modality_projection.proj.weight.dtype == torch.bfloat16
+    assert policy.model.gift.zero_conv.weight.dtype == torch.bfloat16
+    gift = trained_looking(LeRobotVLA(policy, *make_pre_post_processors(config, dataset_stats=meta.stats)))
+    obs, instruction, goal = scene
+    assert np.isfinite(actions(gift, obs, instruction, goal, steps=4)).all()
+
+
 EXPERT = ("model.vlm_with_expert.lm_expert.", "model.action_in_proj.", "model.action_out_proj.",
           "model.action_time_mlp_in.", "model.action_time_mlp_out.")
 

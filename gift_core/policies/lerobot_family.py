@@ -10,7 +10,6 @@ Every load is checked: a missing or mis-shaped weight raises (lerobot itself onl
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import json
 import shutil
 from collections import deque
@@ -76,10 +75,8 @@ def check_loaded(policy, checkpoint: str | Path) -> None:
 
 
 def _forward(module, batch: dict, noise: torch.Tensor, time: torch.Tensor):
-    """The policy's training forward with the given noise and time: SmolVLA takes them as arguments; π0 / π0.5
-    draw their own through `model.sample_noise` / `sample_time`, shadowed here for the call."""
-    if "noise" in inspect.signature(module.forward).parameters:
-        return module.forward(batch, noise=noise, time=time)
+    """The policy's training forward with the given noise and time: SmolVLA, π0 and π0.5 all draw them through
+    their inner model's `sample_noise` / `sample_time` when not given, shadowed here for the call."""
     model = module.model
     model.sample_noise, model.sample_time = (lambda shape, device: noise), (lambda size, device: time)
     try:
