@@ -101,8 +101,20 @@ class TrainParams(Section):
                                                             # (lerobot backbones train in float32)
 
 
+class GiftLoraParams(Section):
+    """peft LoRA in a lerobot backbone's GIFT fine-tune (the plugin's lora_* config fields)."""
+    rank: int = Field(ge=1)
+    alpha: float = Field(gt=0.0)
+    home: Literal["vlm", "action_expert"] = "action_expert"   # lerobot_policy_gift.gift.LORA_HOMES
+    targets: list[str] = Field(min_length=1)                 # module names LoRA wraps, e.g. q_proj
+
+    def gift_fields(self) -> dict:
+        return {"lora_rank": self.rank, "lora_alpha": self.alpha, "lora_home": self.home, "lora_targets": list(self.targets)}
+
+
 class FinetuneParams(TrainParams):
     variants: list[str] = Field(min_length=1)
+    lora: dict[str, GiftLoraParams] = {}   # lerobot backbone -> LoRA of its GIFT fine-tunes (absent: none)
 
 
 class VariantParams(Section):
@@ -284,6 +296,9 @@ class Params(Section):
             raise ValueError(f"goals.sources: {missing} are evaluated but not generated")
         if self.ablations.backbone not in self.backbones:
             raise ValueError(f"ablations.backbone: {self.ablations.backbone!r} is not in backbones {self.backbones}")
+        for backbone in self.finetune.lora:
+            if backbone not in self.backbones or backbone in registered_names("mini family"):
+                raise ValueError(f"finetune.lora: {backbone!r} is not a lerobot backbone of backbones {self.backbones}")
         for backbone, init in self.backbone_init.items():
             if backbone not in self.backbones:
                 raise ValueError(f"backbone_init: {backbone!r} is not in backbones {self.backbones}")

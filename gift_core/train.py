@@ -262,15 +262,16 @@ def pretrain_lerobot(backbone: str, init: str, dataset_root: str | Path, episode
 
 def finetune_lerobot(base_dir: str | Path, variant: VariantParams, dataset_root: str | Path, episodes: list[int],
                      params: TrainParams, out_dir: str | Path, seed: int = 0, stop_after: int | None = None,
-                     progress: bool = True) -> TrainResult:
+                     progress: bool = True, lora: dict | None = None) -> TrainResult:
     """GIFT (the plugin's gift_<type> class converted from the base) or the baseline continuation of a lerobot
-    base policy: Proj_g, ZeroConv and the action expert trained; goals are each episode's last frame."""
+    base policy: Proj_g, ZeroConv and the action expert trained; goals are each episode's last frame. `lora`:
+    the GIFT policy's lora_* fields (GiftLoraParams.gift_fields), e.g. LoRA on the action expert in its place."""
     from gift_core.policies.lerobot_family import LeRobotVLA, convert_to_gift
 
     if variant.injection != "zeroconv" or not variant.use_language:
         raise ValueError("lerobot backbones offer the zeroconv injection with language only; got "
                          f"injection={variant.injection!r}, use_language={variant.use_language}")
-    policy = (convert_to_gift(base_dir, semantic_contrast=variant.semantic_contrast) if variant.goal
+    policy = (convert_to_gift(base_dir, semantic_contrast=variant.semantic_contrast, **(lora or {})) if variant.goal
               else LeRobotVLA.from_pretrained(base_dir))
     trainable = policy.freeze_for_finetune()
     return fit(policy, trainable, LeRobotFrames(dataset_root, episodes, policy), epochs=params.epochs,

@@ -11,7 +11,7 @@ The hook: the backbone's `embed_image` is wrapped per instance. The image prepar
 prepared tensor with F_g; the wrapper adds the goal term only for a tagged tensor, so a re-run of embed_image
 (gradient checkpointing in backward) sees the same tag, with no per-call state. The GIFT weights live under
 `model.gift` (π0's loader prefixes keys that don't start with `model.`), LoRA, when on, inside the VLM's language
-model or the action expert's transformer (`lora_on`). Proj_g and ZeroConv take the projector's device and dtype
+model or the action expert's transformer (`lora_home`). Proj_g and ZeroConv take the projector's device and dtype
 (a bf16 VLM gives a bf16 goal path), and the goal image goes to the vision tower's device.
 """
 
@@ -44,17 +44,17 @@ class GiftFields:
     # the camera GIFT injects the goal into (the third-person view); None: the first image feature
     goal_camera: str | None = None
     semantic_contrast: bool = True      # Proj_g sees F_g - F_t (False: F_g, the ablation)
-    lora_rank: int = 0                  # > 0: peft LoRA of this rank in `lora_on`
+    lora_rank: int = 0                  # > 0: peft LoRA of this rank in `lora_home`
     lora_alpha: float = 16.0
     lora_targets: list[str] = field(default_factory=lambda: ["q_proj", "v_proj"])
-    lora_on: str = "vlm"                # one of LORA_HOMES
+    lora_home: str = "vlm"              # one of LORA_HOMES
 
     def __post_init__(self):
         super().__post_init__()
         if self.lora_rank < 0:
             raise ValueError(f"lora_rank must be >= 0, got {self.lora_rank}")
-        if self.lora_on not in LORA_HOMES:
-            raise ValueError(f"lora_on must be one of {LORA_HOMES}, got {self.lora_on!r}")
+        if self.lora_home not in LORA_HOMES:
+            raise ValueError(f"lora_home must be one of {LORA_HOMES}, got {self.lora_home!r}")
 
     @property
     def observation_delta_indices(self) -> list:
@@ -113,7 +113,7 @@ class GiftPolicy:
         if config.lora_rank:
             from peft import LoraConfig, inject_adapter_in_model
 
-            home = self.EXPERT_MODULES[0] if config.lora_on == "action_expert" else self.TEXT_MODEL
+            home = self.EXPERT_MODULES[0] if config.lora_home == "action_expert" else self.TEXT_MODEL
             inject_adapter_in_model(LoraConfig(r=config.lora_rank, lora_alpha=config.lora_alpha,
                                                target_modules=list(config.lora_targets)),
                                     self.model.get_submodule(home))
@@ -130,7 +130,7 @@ class GiftPolicy:
         """Proj_g, ZeroConv, the action expert with its in/out projections, and LoRA when on. With LoRA on the
         action expert, the expert's transformer trains through LoRA only (its own weights stay frozen)."""
         lora = [p for name, p in self.named_parameters() if LORA_MARK in name]
-        expert = self.EXPERT_MODULES[1:] if lora and self.config.lora_on == "action_expert" else self.EXPERT_MODULES
+        expert = self.EXPERT_MODULES[1:] if lora and self.config.lora_home == "action_expert" else self.EXPERT_MODULES
         groups = {"proj_g": list(self.model.gift.proj_g.parameters()),
                   "injection": list(self.model.gift.zero_conv.parameters()),
                   "action_expert": module_parameters(self.model, expert)}

@@ -7,7 +7,17 @@ benchmarks:
     task_families: [pick, move_near, drawer, put_in_drawer, stack, put_on, put_in_basket]
     episodes_per_task: 1000
 pretrain: {epochs: 1, batch_size: 256, lr: 1.0e-5}     # public checkpoints stand here at paper scale
-finetune: {epochs: 1, steps: null, batch_size: 256, lr: 1.0e-5}   # one epoch, as the paper
+finetune:   # one epoch, as the paper
+  epochs: 1
+  steps: null
+  batch_size: 256
+  lr: 1.0e-5
+  # pi0.5 "LoRA-enabled 300M action expert" (appendix): LoRA on every attention and MLP projection of the action
+  # expert, whose own weights stay frozen (openpi's gemma_300m_lora: rank 32, alpha 32); Proj_g, ZeroConv and
+  # the expert's in/out projections train as well
+  lora:
+    pi05: {rank: 32, alpha: 32, home: action_expert,
+           targets: [q_proj, k_proj, v_proj, o_proj, gate_proj, up_proj, down_proj]}
 editor:
   base: black-forest-labs/FLUX.1-Fill-dev
   resolution: 512
@@ -29,6 +39,6 @@ evaluate:
 ablations:
   goal_sources: [degraded, susie, turbo, gt]
 # Real VLAs (lerobot classes, hub weights; a GPU machine): SmolVLA, and pi0.5 as the paper's real-robot policy
-# (LoRA + GIFT on the third-person camera; lerobot_policy_gift gift_pi05).
+# (LoRA + GIFT on the third-person camera: finetune.lora above; lerobot_policy_gift gift_pi05).
 backbones: [mini-openvla, mini-cogact, mini-pi0, smolvla, pi05]
 backbone_init: {smolvla: lerobot/smolvla_base, pi05: lerobot/pi05_base}

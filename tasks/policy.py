@@ -64,8 +64,10 @@ def finetune(params: Params, backbone: str, variant: str, benchmark: str) -> dic
                    log_params={"finetune": params.finetune.model_dump(), "variant": spec.model_dump()}):
         base_dir, out = paths.policy_dir(benchmark, backbone, "base"), paths.policy_dir(benchmark, backbone, variant)
         if backbone in LEROBOT_BACKBONES:
+            lora = params.finetune.lora.get(backbone)
             result = train.finetune_lerobot(base_dir, spec, paths.dataset_dir(benchmark), _train_split(benchmark),
-                                            params.finetune, out, seed=params.seed)
+                                            params.finetune, out, seed=params.seed,
+                                            lora=lora.gift_fields() if lora else None)
         else:
             episodes = train_episodes(benchmark, images=False)   # features are cached
             result = train.finetune(base_dir, spec, episodes, load_features(paths.features_dir(benchmark)),

@@ -167,3 +167,16 @@ def test_editor_effective_batch_is_reached_by_accumulation():
 def test_training_precision_is_validated():
     with pytest.raises(ConfigError, match=r"finetune\.precision"):
         validate_params(deep_merge(RAW, {"finetune": {"precision": "bf16"}}))
+
+
+def test_lerobot_lora_is_validated_and_the_paper_profile_sets_pi05s():
+    lora = load_params(ROOT / "params.yaml", "paper").finetune.lora["pi05"]
+    assert (lora.rank, lora.home, lora.gift_fields()["lora_rank"]) == (32, "action_expert", 32)
+    assert load_params(ROOT / "params.yaml").finetune.lora == {}
+    spec = {"rank": 4, "alpha": 4, "targets": ["q_proj"]}
+    for overlay, message in (({"pi05": {**spec, "home": "expert"}}, r"finetune\.lora\.pi05\.home"),
+                             ({"pi05": {**spec, "rnak": 4}}, r"finetune\.lora\.pi05\.rnak: unknown key"),
+                             ({"mini-cogact": spec}, "'mini-cogact' is not a lerobot backbone"),
+                             ({"pi05": spec}, "'pi05' is not a lerobot backbone")):   # pi05 not in backbones
+        with pytest.raises(ConfigError, match=message):
+            validate_params(deep_merge(RAW, {"finetune": {"lora": overlay}}))

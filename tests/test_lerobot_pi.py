@@ -166,6 +166,69 @@ def test_exactly_the_gift_parameters_are_trainable(base_dir, family, lora_rank):
     assert sum(len(g) for g in policy.gift_parameter_groups().values()) == len(trainable)
 
 
+@pi05_only
+def test_lora_on_the_action_expert_trains_in_place_of_its_weights(base_dir, family):
+    policy = convert_to_gift(base_dir, lora_rank=4, lora_home="action_expert", lora_targets=["q_proj", "down_proj"])
+    expert = "model.paligemma_with_expert.gemma_expert.model."
+    trainable = {n for n, p in policy.module.named_parameters() if p.requires_grad}
+    lora = {n for n in trainable if "lora_" in n}
+    assert lora and all(n.startswith(expert) and (".q_proj." in n or ".down_proj." in n) for n in lora)
+    assert not {n for n in trainable - lora if n.startswith(expert)}           # the expert's own weights: frozen
+    assert {n for n in trainable if n.startswith(("model.action_", "model.time_mlp_"))}   # its projections train
+    assert sum(len(g) for g in policy.gift_parameter_groups().values()) == len(trainable)
+    with pytest.raises(ValueError, match="lora_home must be one of"):
+        convert_to_gift(base_dir, lora_rank=4, lora_home="expert")
+
+
+def lora_count(module: torch.nn.Module, targets, rank: int) -> int:
+    """What LoRA of `rank` adds to the Linear layers named `targets` of `module`: rank x (in + out) each."""
+    return sum(rank * (m.in_features + m.out_features) for name, m in module.named_modules()
+               if name.rsplit(".", 1)[-1] in targets and isinstance(m, torch.nn.Linear))
+
+
+def test_the_paper_profile_trains_pi05_through_lora_home_its_action_expert(tmp_path):
+    """Full-size π0.5 (lerobot's default config, meta device: no weights, seconds) with the paper profile's
+    finetune.lora: trainable = LoRA on the expert + Proj_g + ZeroConv + the expert's projections (its own weights
+    frozen), and LoRA adds exactly rank x (in + out) per wrapped layer."""
+    from gift_core.config import load_params
+    from gift_core.policies.lerobot_family import build_full_size
+
+    lora = load_params(REPO / "params.yaml", "paper").finetune.lora["pi05"]
+    assert lora.home == "action_expert"
+    base = build_full_size("pi05", tmp_path, gift=False)
+    policy = build_full_size("pi05", tmp_path, **lora.gift_fields())
+    groups = {k: sum(p.numel() for p in g) for k, g in policy.gift_parameter_groups().items()}
+    trainable = sum(p.numel() for p in policy.parameters() if p.requires_grad)
+    assert sum(groups.values()) == trainable
+    expert = base.model.paligemma_with_expert.gemma_expert.model
+    assert groups["lora"] == lora_count(expert, lora.targets, lora.rank)
+    assert groups["action_expert"] == sum(p.numel() for m in ("action_in_proj", "action_out_proj", "time_mlp_in",
+                                                              "time_mlp_out") for p in getattr(base.model, m).parameters())
+    assert groups["proj_g"] == sum(p.numel() for p in base.model.paligemma_with_expert.paligemma.model
+                                   .multi_modal_projector.parameters())
+    added = sum(p.numel() for p in policy.parameters()) - sum(p.numel() for p in base.parameters())
+    assert added == groups["proj_g"] + groups["injection"] + groups["lora"]
+    assert 4.0e9 < sum(p.numel() for p in base.parameters()) < 4.3e9 and 15e6 < trainable < 30e6
+
+
+@pi05_only
+def test_finetune_lerobot_takes_the_lora_of_its_backbone(base_dir, dataset_root, family, tmp_path):
+    """train.finetune_lerobot(lora=finetune.lora[backbone].gift_fields()): the fine-tuned GIFT checkpoint carries
+    the LoRA (config and weights), and the expert's own weights are those of the base."""
+    from gift_core.config import GiftLoraParams, TrainParams, VariantParams
+    from gift_core.train import finetune_lerobot
+
+    lora = GiftLoraParams(rank=2, alpha=2, home="action_expert", targets=["q_proj", "v_proj"])
+    finetune_lerobot(base_dir, VariantParams(), dataset_root, [0], TrainParams(epochs=1, steps=1, batch_size=2, lr=1e-3),
+                     tmp_path / "tuned", progress=False, lora=lora.gift_fields())
+    tuned = LeRobotVLA.from_pretrained(tmp_path / "tuned")
+    assert (tuned.config.lora_rank, tuned.config.lora_home) == (2, "action_expert")
+    weights, base = load_file(tmp_path / "tuned" / "model.safetensors"), load_file(base_dir / "model.safetensors")
+    assert any("gemma_expert" in k and "lora_B" in k and v.abs().sum() > 0 for k, v in weights.items())
+    key = "paligemma_with_expert.gemma_expert.model.layers.0.self_attn.q_proj.weight"
+    assert torch.equal(weights[f"model.{key.replace('q_proj.', 'q_proj.base_layer.')}"], base[f"model.{key}"])
+
+
 def test_save_load_round_trip_and_loud_failures(base_dir, gift_dir, scene, tmp_path):
     obs, instruction, goal = scene
     policy = trained_looking(LeRobotVLA.from_pretrained(gift_dir))

@@ -271,3 +271,41 @@ def convert_to_gift(base_dir: str | Path, out_dir: str | Path | None = None, **g
         shutil.rmtree(out_dir, ignore_errors=True)
         converted.save_pretrained(out_dir)
     return converted
+
+
+# features a full-size build is given (its state and action are padded to max_state_dim / max_action_dim anyway)
+FULL_SIZE_CAMERA = "observation.images.base_0_rgb"
+
+
+def build_full_size(policy_type: str, vlm_dir: str | Path, gift: bool = True, **gift_fields):
+    """lerobot's default config of `policy_type` (smolvla, pi0, pi05) at full size on the meta device: every
+    parameter's shape and dtype, no memory, no weights, no download, in seconds. In bf16 as each runs on a GPU:
+    π's `dtype="bfloat16"` (lerobot keeps the vision tower, the projector and the norms float32), SmolVLA's
+    every weight bf16 (lerobot loads its VLM from the hub in bf16). SmolVLA's VLM config (SmolVLM2-500M's, from code) goes
+    into `vlm_dir`. For counting parameters and weight memory, not for running."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.factory import get_policy_class
+    from lerobot.utils.constants import ACTION, OBS_STATE
+
+    _register_plugin()
+    name = f"gift_{policy_type}" if gift else policy_type
+    config_class = PreTrainedConfig.get_choice_class(name)
+    if policy_type == "smolvla":
+        from lerobot_policy_gift.tiny_vlm import write_full_smolvlm
+
+        config = config_class(vlm_model_name=str(write_full_smolvlm(vlm_dir)), device="cpu", **gift_fields)
+    else:
+        config = config_class(dtype="bfloat16", device="cpu", **gift_fields)
+    config.input_features = {FULL_SIZE_CAMERA: PolicyFeature(FeatureType.VISUAL, (3, 224, 224)),
+                             OBS_STATE: PolicyFeature(FeatureType.STATE, (8,))}
+    config.output_features = {ACTION: PolicyFeature(FeatureType.ACTION, (7,))}
+    config.device = "meta"   # after validation (lerobot accepts only real devices): the constructor's .to(device)
+    default_dtype = torch.get_default_dtype()
+    if policy_type == "smolvla":   # bf16 before GIFT copies the projector, as the GPU recipe runs it
+        torch.set_default_dtype(torch.bfloat16)
+    try:
+        with torch.device("meta"):
+            return get_policy_class(name)(config)
+    finally:
+        torch.set_default_dtype(default_dtype)
