@@ -10,6 +10,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from gift_core.atomic import write_file  # noqa: E402
+
 
 def read_curve(path: Path) -> tuple[list[int], list[float]]:
     """A (step, loss) CSV as written by the training stages."""
@@ -29,7 +31,6 @@ def overlay(curves: dict[str, Path], out: Path, title: str) -> Path | None:
     ax.set(title=title, xlabel="step", ylabel="training loss", yscale="log")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper right")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    write_file(out, lambda tmp: fig.savefig(tmp, dpi=110, format=Path(out).suffix[1:]))
     plt.close(fig)
     return out

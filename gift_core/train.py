@@ -5,7 +5,8 @@ the mini families and on images through lerobot's own dataset and processors for
 Both run the same loop (`fit`): AdamW at a constant learning rate, a seeded batch order per epoch, seeded
 head noise, and atomic, resumable checkpoints (`checkpoint-<step>/`, written to a temp folder and renamed).
 A run stopped after k steps (`stop_after=k`, or a crash) and started again resumes to the same weights as
-an uninterrupted run. The finished policy is saved with `save_pretrained` into `out_dir` itself.
+an uninterrupted run. The finished policy is saved with `save_pretrained` into `out_dir` itself, swapped in
+whole (`save_final`).
 """
 
 from __future__ import annotations
@@ -100,6 +101,19 @@ def save_checkpoint(out_dir: Path, policy: MiniVLA, optimizer: torch.optim.Optim
     return final
 
 
+def save_final(out_dir: Path, policy: MiniVLA, log: dict) -> None:
+    """The finished policy and its log replace out_dir in one swap (gift_core.atomic.replace_dir), so a crash
+    mid-save leaves out_dir as it was, checkpoints included (lerobot writes its files in place). What the run
+    put there before training (a scratch build's tiny VLM, which the config names by path) is kept; the
+    checkpoints, and any a crash left half-written, go."""
+    with replace_dir(out_dir) as tmp:
+        for kept in out_dir.iterdir():
+            if not kept.name.startswith(CHECKPOINT_PREFIX):
+                (shutil.copytree if kept.is_dir() else shutil.copy2)(kept, tmp / kept.name)
+        policy.save_pretrained(tmp)
+        write_file(tmp / TRAIN_LOG, json.dumps(log))
+
+
 def load_checkpoint(checkpoint: Path, policy: MiniVLA, optimizer: torch.optim.Optimizer,
                     noise: torch.Generator) -> tuple[int, list[float]]:
     load_model(getattr(policy, "module", policy), str(checkpoint / WEIGHTS_NAME))   # a LeRobotVLA's module
@@ -171,12 +185,9 @@ def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset
     bar.close()
     result.seconds = time.perf_counter() - start
     if step >= total:
-        policy.eval().save_pretrained(out_dir)
         log = {"steps": step, "epochs": epochs, "steps_per_epoch": steps_per_epoch, "samples": len(data),
                "losses": losses, "final_loss": float(np.mean(losses[-steps_per_epoch:]))}
-        write_file(out_dir / TRAIN_LOG, json.dumps(log))
-        for leftover in out_dir.glob(f"{CHECKPOINT_PREFIX}*"):  # checkpoints and any a crash left half-written
-            shutil.rmtree(leftover)
+        save_final(out_dir, policy.eval(), log)
         result.finished = True
     return result
 

@@ -151,14 +151,16 @@ def info(params_file: Optional[str] = typer.Option(None, "--params"), profile: O
 @app.command("gift-convert")
 def gift_convert(base: str = typer.Argument(..., help="a lerobot base checkpoint: hub id or folder (smolvla, pi0, pi05)"),
                  out: str = typer.Argument(..., help="folder to write the GIFT checkpoint into"),
-                 lora_rank: int = typer.Option(0, help="> 0: peft LoRA of this rank on the VLM"),
+                 lora_rank: int = typer.Option(0, help="> 0: peft LoRA of this rank"),
+                 lora_home: str = typer.Option("vlm", help="where LoRA goes: vlm (its language model) or "
+                                                           "action_expert (in place of the expert's own weights)"),
                  goal_camera: Optional[str] = typer.Option(None, help="image feature that gets the goal "
                                                                       "(default: the first camera)")):
     """A GIFT checkpoint (gift_<type>) from a base lerobot one: Proj_g copies the base's projector, ZeroConv
     starts at zero, so it acts exactly like the base until fine-tuned (e.g. with lerobot-train)."""
     from gift_core.policies.lerobot_family import convert_to_gift
 
-    fields = {"lora_rank": lora_rank, **({"goal_camera": goal_camera} if goal_camera else {})}
+    fields = {"lora_rank": lora_rank, "lora_home": lora_home, **({"goal_camera": goal_camera} if goal_camera else {})}
     policy = convert_to_gift(base, out, **fields)
     trainable = sum(p.numel() for group in policy.gift_parameter_groups().values() for p in group)
     typer.echo(f"wrote {out} ({policy.config.type}, {trainable} trainable parameters)")
@@ -169,12 +171,13 @@ def use_profile(name: str, out: str = typer.Option("params.yaml", help="where to
     """Write params.yaml merged with profiles/NAME.yaml, so `dvc repro` runs that profile."""
     import yaml
 
+    from gift_core.atomic import write_file
     from gift_core.config import deep_merge, profile_path, read_yaml, validate_params
 
     merged = deep_merge(read_yaml(Path("params.yaml")), read_yaml(profile_path(name, Path.cwd())))
     validate_params(merged, f"params.yaml + profiles/{name}.yaml")
-    Path(out).write_text(f"# params.yaml merged with profiles/{name}.yaml by `gift use-profile`\n"
-                         + yaml.safe_dump(merged, sort_keys=False))
+    write_file(out, f"# params.yaml merged with profiles/{name}.yaml by `gift use-profile`\n"
+               + yaml.safe_dump(merged, sort_keys=False))
     typer.echo(f"wrote {out} (profile {name})")
 
 

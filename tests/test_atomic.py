@@ -100,3 +100,56 @@ def test_file_write_failure_leaves_old_content(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["metrics.json"]
     write_file(path, b"raw")
     assert path.read_bytes() == b"raw"
+
+
+def half_then_fail(path: Path, data: bytes) -> None:
+    """A crash mid-write: half of `data` reaches `path`, then the writer dies."""
+    Path(path).open("wb").write(data[:len(data) // 2])
+    raise OSError("killed mid-write")
+
+
+def test_use_profile_killed_mid_write_leaves_the_old_params(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from tasks.cli import app
+
+    (tmp_path / "profiles").mkdir()
+    (tmp_path / "params.yaml").write_text((ROOT / "params.yaml").read_text())
+    (tmp_path / "profiles" / "paper.yaml").write_text((ROOT / "profiles" / "paper.yaml").read_text())
+    old = (tmp_path / "params.yaml").read_text()
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(Path, "write_text", lambda self, text, *a, **k: half_then_fail(self, text.encode()))
+    monkeypatch.setattr(Path, "write_bytes", lambda self, data: half_then_fail(self, data))
+    done = CliRunner().invoke(app, ["use-profile", "paper"])
+    assert isinstance(done.exception, OSError)
+    assert (tmp_path / "params.yaml").read_text() == old
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["params.yaml", "profiles"]
+    monkeypatch.undo()
+    monkeypatch.chdir(tmp_path)
+    assert CliRunner().invoke(app, ["use-profile", "paper"]).exit_code == 0
+    assert "profile: paper" in (tmp_path / "params.yaml").read_text()
+
+
+def test_a_loss_plot_killed_mid_write_leaves_the_old_figure(tmp_path, monkeypatch):
+    import io
+
+    from matplotlib.figure import Figure
+
+    from gift_core.loss_plots import overlay
+
+    curve = tmp_path / "loss.csv"
+    curve.write_text("step,loss\n0,1.0\n1,0.5\n")
+    out = overlay({"a": curve}, tmp_path / "plots" / "loss.png", "loss")
+    old = out.read_bytes()
+    real = Figure.savefig
+
+    def crash(self, fname, **kwargs):
+        buffer = io.BytesIO()
+        real(self, buffer, **{**kwargs, "format": "png"})
+        half_then_fail(fname, buffer.getvalue())
+
+    monkeypatch.setattr(Figure, "savefig", crash)
+    curve.write_text("step,loss\n0,2.0\n1,0.1\n")
+    with pytest.raises(OSError, match="mid-write"):
+        overlay({"a": curve}, out, "loss")
+    assert out.read_bytes() == old and [p.name for p in out.parent.iterdir()] == ["loss.png"]

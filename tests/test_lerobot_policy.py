@@ -250,3 +250,49 @@ def test_a_base_can_start_from_a_local_checkpoint(base_dir, dataset_root, tmp_pa
     saved = LeRobotVLA.from_pretrained(base_dir).module.state_dict()
     assert all(torch.equal(v, saved[k]) for k, v in started.module.state_dict().items())
     assert str(started.config.pretrained_path) == str(base_dir)
+
+
+def crash_in_lerobots_save(monkeypatch):
+    """lerobot's save_pretrained dies half-way through writing model.safetensors."""
+    import lerobot.policies.pretrained as pretrained
+
+    from test_atomic import half_then_fail
+
+    def crash(model, filename, *args, **kwargs):
+        save_file({k: v.contiguous() for k, v in model.state_dict().items()}, filename)
+        half_then_fail(filename, Path(filename).read_bytes())
+
+    monkeypatch.setattr(pretrained, "save_model_as_safetensor", crash)
+
+
+def test_a_conversion_killed_mid_write_leaves_the_old_checkpoint(base_dir, tmp_path, monkeypatch):
+    out = tmp_path / "gift"
+    convert_to_gift(base_dir, out, lora_rank=2)
+    old = load_file(out / "model.safetensors")
+    crash_in_lerobots_save(monkeypatch)
+    with pytest.raises(OSError, match="mid-write"):
+        convert_to_gift(base_dir, out)
+    monkeypatch.undo()
+    assert [p.name for p in tmp_path.iterdir()] == ["gift"]
+    loaded = LeRobotVLA.from_pretrained(out)
+    assert loaded.config.lora_rank == 2
+    assert all(torch.equal(v, old[k]) for k, v in load_file(out / "model.safetensors").items())
+
+
+def test_a_finetune_killed_while_saving_keeps_its_checkpoint_and_resumes(base_dir, dataset_root, tmp_path, monkeypatch):
+    """The final save of train.fit (lerobot writes in place) is swapped in whole: killed mid-write, out_dir keeps
+    the resumable checkpoint and no half model; the next run resumes from it."""
+    from gift_core.config import TrainParams, VariantParams
+    from gift_core.train import checkpoints, finetune_lerobot
+
+    out, params = tmp_path / "tuned", TrainParams(epochs=1, steps=2, batch_size=2, lr=1e-3, checkpoint_every=1)
+    run = functools.partial(finetune_lerobot, base_dir, VariantParams(), dataset_root, [0], params, out, progress=False)
+    assert not run(stop_after=1).finished
+    crash_in_lerobots_save(monkeypatch)
+    with pytest.raises(OSError, match="mid-write"):
+        run()
+    monkeypatch.undo()
+    assert sorted(p.name for p in out.iterdir()) == ["checkpoint-1"]
+    resumed = run()
+    assert resumed.finished and len(resumed.losses) == 1 and not checkpoints(out)
+    assert LeRobotVLA.from_pretrained(out).is_gift

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import shutil
 from collections import deque
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from gift_core.atomic import replace_dir
 from gift_core.data.format import IMAGE_KEY, STATE_KEY, WRIST_KEY
 from gift_core.policies import LEROBOT_BACKBONES
 from gift_core.policies.contract import PolicyContract
@@ -168,7 +168,8 @@ class LeRobotVLA(PolicyContract):
         return _forward(self.module, batch, noise.to(device), time.to(device))[0]
 
     def save_pretrained(self, directory: str | Path) -> Path:
-        """lerobot's layout: config.json + model.safetensors, policy_preprocessor/postprocessor files."""
+        """lerobot's layout: config.json + model.safetensors, policy_preprocessor/postprocessor files, written by
+        lerobot in place: callers save into a fresh folder and swap it in (gift_core.atomic.replace_dir)."""
         from lerobot_policy_gift import tiny_pi
 
         directory = Path(directory)
@@ -259,7 +260,8 @@ def gift_config(base_config, **gift_fields):
 
 def convert_to_gift(base_dir: str | Path, out_dir: str | Path | None = None, **gift_fields) -> LeRobotVLA:
     """A GIFT policy from a base lerobot checkpoint (hub id or folder): Proj_g copies the base's projector,
-    ZeroConv starts at zero, so it acts exactly as the base. Written to `out_dir` when given."""
+    ZeroConv starts at zero, so it acts exactly as the base. Written to `out_dir` when given, atomically (the old
+    folder stays until the new one is complete)."""
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
@@ -268,8 +270,8 @@ def convert_to_gift(base_dir: str | Path, out_dir: str | Path | None = None, **g
     preprocessor, postprocessor = make_pre_post_processors(config, pretrained_path=str(base_dir))
     converted = LeRobotVLA(policy, policy.gift_preprocessor(preprocessor), postprocessor)
     if out_dir is not None:
-        shutil.rmtree(out_dir, ignore_errors=True)
-        converted.save_pretrained(out_dir)
+        with replace_dir(out_dir) as tmp:
+            converted.save_pretrained(tmp)
     return converted
 
 
