@@ -7,7 +7,13 @@ GIFT fine-tune step (cached frozen features) against a full fine-tune step of th
 (encoder unfrozen, images through it), both scaled to one epoch of the embedded dataset.
 
     python bench/overhead.py [--families mini-cogact ...] [--rounds 30] [--lerobot smolvla pi05 pi0]
+                             [--full-size smolvla pi05]
 Prints a table and writes bench/out/overhead.json. Ratios, not assertions.
+
+`--full-size` builds lerobot's default SmolVLA and π0.5 at full size on the meta device (no weights, no download,
+seconds; gift_core.policies.lerobot_family.build_full_size) and counts, for base and GIFT: parameters, what GIFT
+adds, what it trains, and the bf16 weight memory (each parameter's bytes as built in bf16). π0.5 twice: with the
+paper profile's LoRA on the action expert (finetune.lora.pi05), and with the plugin's default (the whole expert).
 
 `--lerobot` adds the real-class backbones (lerobot's SmolVLAPolicy, and on lerobot >= 0.6 PI05Policy and
 PI0Policy; tiny offline builds, random weights): per-step latency of base vs GIFT (one action chunk:
@@ -162,6 +168,29 @@ def lerobot_step_latency(backbone: str, rounds: int) -> dict:
                 "step_ms_base": base_ms, "step_ms_gift": gift_ms, "latency_ratio": gift_ms / base_ms}
 
 
+def full_size_rows(policy_type: str, vlm_dir: Path) -> list[dict]:
+    """Parameter counts and bf16 weight memory of a full-size base and its GIFT (meta device: nothing allocated)."""
+    from gift_core.config import load_params
+    from gift_core.policies.lerobot_family import build_full_size
+
+    def size(module) -> tuple[int, int]:
+        return count(module), sum(p.numel() * p.element_size() for p in module.parameters())
+
+    base_params, base_bytes = size(build_full_size(policy_type, vlm_dir, gift=False))
+    lora = load_params(Path("params.yaml"), "paper").finetune.lora.get(policy_type)
+    recipes = {"paper profile (LoRA on the expert)": lora.gift_fields()} if lora else {}
+    rows = []
+    for recipe, fields in {**recipes, "plugin default (whole expert)": {}}.items():
+        gift = build_full_size(policy_type, vlm_dir, **fields)
+        params, weight_bytes = size(gift)
+        groups = {name: sum(p.numel() for p in group) for name, group in gift.gift_parameter_groups().items()}
+        rows.append({"family": policy_type, "recipe": recipe, "full_size": True, "params_base": base_params,
+                     "params_gift_extra": params - base_params, "trainable": sum(groups.values()),
+                     "trainable_groups": groups, "weights_gib_base": base_bytes / 2**30,
+                     "weights_gib_gift": weight_bytes / 2**30})
+    return rows
+
+
 def lerobot_backbones() -> list[str]:
     """smolvla, and pi05 / pi0 where this lerobot runs them (>= 0.6)."""
     from lerobot_policy_gift import PI_FAMILIES
@@ -175,6 +204,8 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=60, help="interleaved latency measurements per family")
     parser.add_argument("--train-steps", type=int, default=2, help="timed training steps per kind and family")
     parser.add_argument("--lerobot", nargs="*", default=lerobot_backbones(), help="real-class backbones (tiny, CPU)")
+    parser.add_argument("--full-size", nargs="*", default=["smolvla", "pi05"], choices=["smolvla", "pi05", "pi0"],
+                        help="lerobot defaults at full size on the meta device: counts and bf16 weight memory")
     parser.add_argument("--out", type=Path, default=Path("bench/out/overhead.json"))
     args = parser.parse_args()
     torch.set_num_threads(1)   # as every evaluation worker runs
@@ -215,6 +246,19 @@ def main() -> None:
         print(f"{r['family']:<13}{r['params_base'] / 1e6:>10.2f}M+{r['params_gift_extra'] / 1e6:.3f}M"
               f"{r['trainable'] / 1e6:>10.2f}M{r['step_ms_base']:>9.1f} / {r['step_ms_gift']:<6.1f}"
               f"{r['latency_ratio']:>7.3f}   (lerobot {r['class']}, tiny; per action chunk)")
+    if args.full_size:
+        import tempfile
+
+        print(f"\n{'full size (meta)':<18}{'recipe':<38}{'params':>16}{'trainable':>11}{'bf16 weights GiB (B / G)':>27}"
+              "   trainable by group")
+        with tempfile.TemporaryDirectory() as vlm_dir:
+            for policy_type in args.full_size:
+                for r in full_size_rows(policy_type, Path(vlm_dir)):
+                    rows.append(r)
+                    groups = ", ".join(f"{k} {v / 1e6:.2f}M" for k, v in r["trainable_groups"].items())
+                    print(f"{r['family']:<18}{r['recipe']:<38}{r['params_base'] / 1e9:>7.3f}B+{r['params_gift_extra'] / 1e6:.2f}M"
+                          f"{r['trainable'] / 1e6:>10.2f}M{r['weights_gib_base']:>14.2f} / {r['weights_gib_gift']:<10.2f}"
+                          f"   {groups}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(rows, indent=2))
 

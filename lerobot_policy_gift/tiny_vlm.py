@@ -30,13 +30,19 @@ FULL_TEXT = {"hidden_size": 960, "intermediate_size": 2560, "num_hidden_layers":
 FULL_SCALE_FACTOR = 4
 
 
-def write_tiny_smolvlm(folder: str | Path) -> Path:
-    """Write config.json, the processor configs and the tokenizer into `folder` (idempotent)."""
+def write_tiny_smolvlm(folder: str | Path, weights: bool = False) -> Path:
+    """Write config.json, the processor configs and the tokenizer into `folder` (idempotent); `weights`: random
+    ones too, which `load_vlm_weights=True` loads as from the hub (in bf16)."""
     vision = {"hidden_size": 32, "intermediate_size": 64, "num_hidden_layers": 2, "num_attention_heads": 2,
               "image_size": IMAGE_SIZE, "patch_size": 16}
     text = {"hidden_size": 64, "intermediate_size": 128, "num_hidden_layers": 2, "num_attention_heads": 4,
             "num_key_value_heads": 2, "head_dim": 16, "vocab_size": None, "max_position_embeddings": 512}
-    return write_smolvlm(folder, vision, text, scale_factor=2)
+    folder = write_smolvlm(folder, vision, text, scale_factor=2)
+    if weights:
+        from transformers import AutoConfig, SmolVLMForConditionalGeneration
+
+        SmolVLMForConditionalGeneration(AutoConfig.from_pretrained(folder)).save_pretrained(folder)
+    return folder
 
 
 def write_full_smolvlm(folder: str | Path) -> Path:

@@ -151,13 +151,10 @@ def test_a_bf16_vlm_gives_a_bf16_goal_path_that_resets_and_acts(dataset_root, sc
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.policies.factory import make_policy, make_pre_post_processors
-    from transformers import AutoConfig, SmolVLMForConditionalGeneration
-
     from lerobot_policy_gift.tiny_vlm import POLICY_FIELDS, write_tiny_smolvlm
 
-    vlm = write_tiny_smolvlm(tmp_path / "vlm")
     torch.manual_seed(0)
-    SmolVLMForConditionalGeneration(AutoConfig.from_pretrained(vlm)).save_pretrained(vlm)   # random weights
+    vlm = write_tiny_smolvlm(tmp_path / "vlm", weights=True)
     config = PreTrainedConfig.get_choice_class("gift_smolvla")(
         vlm_model_name=str(vlm), load_vlm_weights=True, device="cpu", chunk_size=8, n_action_steps=4, **POLICY_FIELDS)
     meta = LeRobotDatasetMetadata("gift/tabletop", root=dataset_root)
