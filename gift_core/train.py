@@ -5,13 +5,17 @@ the mini families and on images through lerobot's own dataset and processors for
 Both run the same loop (`fit`): AdamW at a constant learning rate, a seeded batch order per epoch, seeded
 head noise, and atomic, resumable checkpoints (`checkpoint-<step>/`, written to a temp folder and renamed).
 A run stopped after k steps (`stop_after=k`, or a crash) and started again resumes to the same weights as
-an uninterrupted run. The finished policy is saved with `save_pretrained` into `out_dir` itself, swapped in
-whole (`save_final`).
+an uninterrupted run. The checkpoints live beside out_dir (`<out_dir>.checkpoints/`), not in it: DVC deletes a
+stage's outputs before it reruns the stage, so a killed `dvc repro` resumes too. A checkpoint is resumed only by
+the same run (`run_key`: the settings, the data and the starting weights); another run's is dropped. The
+finished policy is saved with `save_pretrained` into `out_dir` itself, swapped in whole (`save_final`), and the
+checkpoints go.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import math
 import shutil
@@ -59,6 +63,10 @@ class FrameDataset:
     def __len__(self) -> int:
         return len(self.states)
 
+    def fingerprint(self) -> list:
+        return checksum([self.states, self.actions, self.goal_index, self.text_index, self.features.image_features,
+                         self.features.text_embeddings])
+
     def batch(self, index: torch.Tensor, use_goals: bool) -> dict[str, torch.Tensor]:
         batch = {"f_t": self.features.image_features[index].float(),
                  "text": self.features.text_embeddings[self.text_index[index]],
@@ -83,19 +91,36 @@ class TrainResult:
         return self.seconds / len(self.losses) * self.steps_per_epoch if self.losses else float("nan")
 
 
+def checksum(tensors) -> list:
+    """Per tensor its float64 sum and absolute sum: any real change of the values changes them (cheap on any device)."""
+    return [[float(t.double().sum()), float(t.double().abs().sum())] for t in tensors]
+
+
+def run_key(policy: MiniVLA, data, **settings) -> str:
+    """What a checkpoint must match to be resumed: the run's settings, its data and its starting weights."""
+    weights = checksum(getattr(policy, "module", policy).state_dict().values())
+    blob = json.dumps({**settings, "data": data.fingerprint(), "weights": weights}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def checkpoint_dir(out_dir: Path) -> Path:
+    """Where fit keeps out_dir's checkpoints: beside it, outside what DVC deletes before a rerun."""
+    return out_dir.with_name(out_dir.name + ".checkpoints")
+
+
 def checkpoints(out_dir: Path) -> list[Path]:
     found = [p for p in out_dir.glob(f"{CHECKPOINT_PREFIX}*") if p.is_dir() and p.name[len(CHECKPOINT_PREFIX):].isdigit()]
     return sorted(found, key=lambda p: int(p.name[len(CHECKPOINT_PREFIX):]))
 
 
 def save_checkpoint(out_dir: Path, policy: MiniVLA, optimizer: torch.optim.Optimizer,
-                    noise: torch.Generator, step: int, losses: list[float]) -> Path:
+                    noise: torch.Generator, step: int, losses: list[float], key: str = "") -> Path:
     """Write checkpoint-<step>/ atomically (gift_core.atomic.replace_dir) and drop the older ones."""
     final = out_dir / f"{CHECKPOINT_PREFIX}{step}"
     with replace_dir(final) as tmp:
         policy.save_pretrained(tmp)
-        torch.save({"optimizer": optimizer.state_dict(), "noise": noise.get_state(), "step": step, "losses": losses},
-                   tmp / TRAINER_STATE)
+        torch.save({"optimizer": optimizer.state_dict(), "noise": noise.get_state(), "step": step, "losses": losses,
+                    "run_key": key}, tmp / TRAINER_STATE)
     for old in checkpoints(out_dir)[:-1]:
         shutil.rmtree(old)
     return final
@@ -115,9 +140,12 @@ def save_final(out_dir: Path, policy: MiniVLA, log: dict) -> None:
 
 
 def load_checkpoint(checkpoint: Path, policy: MiniVLA, optimizer: torch.optim.Optimizer,
-                    noise: torch.Generator) -> tuple[int, list[float]]:
-    load_model(getattr(policy, "module", policy), str(checkpoint / WEIGHTS_NAME))   # a LeRobotVLA's module
+                    noise: torch.Generator, key: str = "") -> tuple[int, list[float]] | None:
+    """Resume from `checkpoint` if it is of the run `key` (else None: nothing loaded)."""
     state = torch.load(checkpoint / TRAINER_STATE, weights_only=True)
+    if state.get("run_key", "") != key:
+        return None
+    load_model(getattr(policy, "module", policy), str(checkpoint / WEIGHTS_NAME))   # a LeRobotVLA's module
     optimizer.load_state_dict(state["optimizer"])
     noise.set_state(state["noise"])
     return state["step"], list(state["losses"])
@@ -155,9 +183,15 @@ def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset
     steps_per_epoch = math.ceil(len(data) / batch_size)
     total = steps or epochs * steps_per_epoch
     step, losses = 0, []
-    existing = checkpoints(out_dir)
-    if existing:
-        step, losses = load_checkpoint(existing[-1], policy, optimizer, noise)
+    saved = checkpoint_dir(out_dir)
+    key = run_key(policy, data, total=total, batch_size=batch_size, lr=lr, seed=seed, use_goals=use_goals,
+                  precision=precision, trainable=[list(p.shape) for p in trainable])
+    existing = checkpoints(saved)
+    resumed = load_checkpoint(existing[-1], policy, optimizer, noise, key) if existing else None
+    if resumed:
+        step, losses = resumed
+    elif saved.exists():   # another run's (other settings, data or starting weights): not resumed
+        shutil.rmtree(saved)
     policy.train()
     result = TrainResult(out_dir, step, total, steps_per_epoch)
     bar = tqdm(total=total, initial=step, desc=f"train {out_dir.name}", disable=not progress)
@@ -181,13 +215,14 @@ def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset
         bar.update(1)
         bar.set_postfix(loss=f"{losses[-1]:.4f}")
         if step < total and (step % checkpoint_every == 0 or step == stop_after):
-            save_checkpoint(out_dir, policy, optimizer, noise, step, losses)
+            save_checkpoint(saved, policy, optimizer, noise, step, losses, key)
     bar.close()
     result.seconds = time.perf_counter() - start
     if step >= total:
         log = {"steps": step, "epochs": epochs, "steps_per_epoch": steps_per_epoch, "samples": len(data),
                "losses": losses, "final_loss": float(np.mean(losses[-steps_per_epoch:]))}
         save_final(out_dir, policy.eval(), log)
+        shutil.rmtree(saved, ignore_errors=True)
         result.finished = True
     return result
 
@@ -245,6 +280,13 @@ class LeRobotFrames:
         delta = resolve_delta_timestamps(policy.config, LeRobotDatasetMetadata(repo_id, root=root))
         self.dataset = LeRobotDataset(repo_id, root=root, episodes=sorted(episodes), delta_timestamps=delta)
         self.preprocessor = policy.preprocessor
+        self.root, self.episodes = Path(root), sorted(episodes)
+
+    def fingerprint(self) -> list:
+        """The episodes and every file of the dataset (path, size, mtime): a rewritten dataset is another one."""
+        files = [[str(f.relative_to(self.root)), f.stat().st_size, f.stat().st_mtime_ns]
+                 for f in sorted(self.root.rglob("*")) if f.is_file()]
+        return [self.episodes, files]
 
     def __len__(self) -> int:
         return len(self.dataset)

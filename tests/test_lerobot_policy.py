@@ -280,7 +280,7 @@ def test_a_finetune_killed_while_saving_keeps_its_checkpoint_and_resumes(base_di
     """The final save of train.fit (lerobot writes in place) is swapped in whole: killed mid-write, out_dir keeps
     the resumable checkpoint and no half model; the next run resumes from it."""
     from gift_core.config import TrainParams, VariantParams
-    from gift_core.train import checkpoints, finetune_lerobot
+    from gift_core.train import checkpoint_dir, checkpoints, finetune_lerobot
 
     out, params = tmp_path / "tuned", TrainParams(epochs=1, steps=2, batch_size=2, lr=1e-3, checkpoint_every=1)
     run = functools.partial(finetune_lerobot, base_dir, VariantParams(), dataset_root, [0], params, out, progress=False)
@@ -289,7 +289,7 @@ def test_a_finetune_killed_while_saving_keeps_its_checkpoint_and_resumes(base_di
     with pytest.raises(OSError, match="mid-write"):
         run()
     monkeypatch.undo()
-    assert sorted(p.name for p in out.iterdir()) == ["checkpoint-1"]
+    assert list(out.iterdir()) == [] and [p.name for p in checkpoints(checkpoint_dir(out))] == ["checkpoint-1"]
     resumed = run()
-    assert resumed.finished and len(resumed.losses) == 1 and not checkpoints(out)
+    assert resumed.finished and len(resumed.losses) == 1 and not checkpoint_dir(out).exists()
     assert LeRobotVLA.from_pretrained(out).is_gift

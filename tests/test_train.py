@@ -2,6 +2,7 @@
 groups, and an interrupted run resumes to exactly the weights of an uninterrupted one."""
 
 import json
+import shutil
 
 import pytest
 import torch
@@ -11,7 +12,7 @@ from gift_core.config import TrainParams, VariantParams
 from gift_core.encoders import encode_images
 from gift_core.features import encode_episodes, load_features, save_features
 from gift_core.policies import load_policy
-from gift_core.train import FrameDataset, checkpoints, finetune, pretrain
+from gift_core.train import FrameDataset, checkpoint_dir, checkpoints, finetune, pretrain
 from policy_data import SMALL, constructed_episodes, random_inputs
 
 GIFT = VariantParams(goal=True)
@@ -64,7 +65,7 @@ def test_action_chunks_pad_with_the_final_action(data):
 def test_pretraining_lowers_the_loss(base_dir):
     losses = json.loads((base_dir / "train_log.json").read_text())["losses"]
     assert sum(losses[-3:]) / 3 < sum(losses[:3]) / 3
-    assert not checkpoints(base_dir)   # checkpoints are removed once the run finishes
+    assert not checkpoint_dir(base_dir).exists()   # checkpoints are removed once the run finishes
 
 
 @pytest.mark.parametrize("variant", [GIFT, BASELINE])
@@ -92,10 +93,12 @@ def test_interrupted_finetune_resumes_to_the_same_weights(data, base_dir, tmp_pa
 
     stopped = finetune(base_dir, GIFT, *data, params, tmp_path / "resumed", seed=3, stop_after=4, progress=False)
     assert not stopped.finished and stopped.steps == 4
-    assert [p.name for p in checkpoints(tmp_path / "resumed")] == ["checkpoint-4"]
+    assert [p.name for p in checkpoints(checkpoint_dir(tmp_path / "resumed"))] == ["checkpoint-4"]
     assert not (tmp_path / "resumed" / "model.safetensors").exists()
+    shutil.rmtree(tmp_path / "resumed")   # what `dvc repro` does to a stage's outputs before rerunning it
     resumed = finetune(base_dir, GIFT, *data, params, tmp_path / "resumed", seed=3, progress=False)
     assert resumed.finished and resumed.steps == 12 and len(resumed.losses) == 8
+    assert not checkpoint_dir(tmp_path / "resumed").exists()
 
     straight = load_file(tmp_path / "straight" / "model.safetensors")
     again = load_file(tmp_path / "resumed" / "model.safetensors")
@@ -128,3 +131,13 @@ def test_a_fresh_gift_policy_of_a_bf16_base_acts_exactly_as_its_base(bf16_base_d
     actions = [policy.predict_chunk(**batch, generator=torch.Generator().manual_seed(1))
                for policy, batch in ((base, goal_free), (gift, inputs))]
     assert torch.equal(*actions)
+
+
+def test_a_checkpoint_of_another_run_is_not_resumed(data, base_dir, tmp_path):
+    """Killed, then rerun with another learning rate (or seed, data, base): the old checkpoint is dropped."""
+    params = TrainParams(epochs=2, batch_size=8, lr=1e-3, checkpoint_every=100)
+    finetune(base_dir, GIFT, *data, params, tmp_path / "run", seed=3, stop_after=4, progress=False)
+    for changed, seed in ((params.model_copy(update={"lr": 2e-3}), 3), (params, 4)):
+        finetune(base_dir, GIFT, *data, params, tmp_path / "run", seed=3, stop_after=4, progress=False)
+        again = finetune(base_dir, GIFT, *data, changed, tmp_path / "run", seed=seed, progress=False)
+        assert again.finished and len(again.losses) == 12
