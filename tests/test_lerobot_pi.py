@@ -166,6 +166,21 @@ def test_exactly_the_gift_parameters_are_trainable(base_dir, family, lora_rank):
     assert sum(len(g) for g in policy.gift_parameter_groups().values()) == len(trainable)
 
 
+@pytest.mark.slow
+@pi05_only
+def test_a_bf16_policy_resets_and_acts(dataset_root, scene, family, tmp_path):
+    """~12 s. lerobot's dtype=bfloat16 (the GPU recipe): the goal path takes the projector's dtype (float32 in lerobot's
+    layout), reset with a CPU goal and act work."""
+    torch.manual_seed(0)
+    base = build_base(family, "scratch", dataset_root, tmp_path / "tokenizer", {"dtype": "bfloat16"})
+    gift = trained_looking(convert_to_gift(base.save_pretrained(tmp_path / "base")))
+    model = gift.module.model
+    assert model.paligemma_with_expert.gemma_expert.model.layers[0].mlp.up_proj.weight.dtype == torch.bfloat16
+    assert model.gift.zero_conv.weight.dtype == model.gift.proj_g.linear.weight.dtype
+    obs, instruction, goal = scene
+    assert np.isfinite(actions(gift, obs, instruction, goal, steps=4)).all()
+
+
 @pi05_only
 def test_lora_on_the_action_expert_trains_in_place_of_its_weights(base_dir, family):
     policy = convert_to_gift(base_dir, lora_rank=4, lora_home="action_expert", lora_targets=["q_proj", "down_proj"])
@@ -186,7 +201,7 @@ def lora_count(module: torch.nn.Module, targets, rank: int) -> int:
                if name.rsplit(".", 1)[-1] in targets and isinstance(m, torch.nn.Linear))
 
 
-def test_the_paper_profile_trains_pi05_through_lora_home_its_action_expert(tmp_path):
+def test_the_paper_profile_trains_pi05_through_lora_on_its_action_expert(tmp_path):
     """Full-size π0.5 (lerobot's default config, meta device: no weights, seconds) with the paper profile's
     finetune.lora: trainable = LoRA on the expert + Proj_g + ZeroConv + the expert's projections (its own weights
     frozen), and LoRA adds exactly rank x (in + out) per wrapped layer."""

@@ -276,8 +276,9 @@ def test_a_conversion_killed_mid_write_leaves_the_old_checkpoint(base_dir, tmp_p
     assert all(torch.equal(v, old[k]) for k, v in load_file(out / "model.safetensors").items())
 
 
+@pytest.mark.slow
 def test_a_finetune_killed_while_saving_keeps_its_checkpoint_and_resumes(base_dir, dataset_root, tmp_path, monkeypatch):
-    """The final save of train.fit (lerobot writes in place) is swapped in whole: killed mid-write, out_dir keeps
+    """~12 s. The final save of train.fit (lerobot writes in place) is swapped in whole: killed mid-write, out_dir keeps
     the resumable checkpoint and no half model; the next run resumes from it."""
     from gift_core.config import TrainParams, VariantParams
     from gift_core.train import checkpoint_dir, checkpoints, finetune_lerobot
