@@ -256,8 +256,9 @@ def main() -> None:
                 for r in full_size_rows(policy_type, Path(vlm_dir)):
                     rows.append(r)
                     groups = ", ".join(f"{k} {v / 1e6:.2f}M" for k, v in r["trainable_groups"].items())
-                    print(f"{r['family']:<18}{r['recipe']:<38}{r['params_base'] / 1e9:>7.3f}B+{r['params_gift_extra'] / 1e6:.2f}M"
-                          f"{r['trainable'] / 1e6:>10.2f}M{r['weights_gib_base']:>14.2f} / {r['weights_gib_gift']:<10.2f}"
+                    print(f"{r['family']:<18}{r['recipe']:<38}{r['params_base'] / 1e9:>7.3f}B"
+                          f"+{r['params_gift_extra'] / 1e6:.2f}M{r['trainable'] / 1e6:>10.2f}M"
+                          f"{r['weights_gib_base']:>14.2f} / {r['weights_gib_gift']:<10.2f}"
                           f"   {groups}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(rows, indent=2))

@@ -109,7 +109,8 @@ class GiftLoraParams(Section):
     targets: list[str] = Field(min_length=1)                 # module names LoRA wraps, e.g. q_proj
 
     def gift_fields(self) -> dict:
-        return {"lora_rank": self.rank, "lora_alpha": self.alpha, "lora_home": self.home, "lora_targets": list(self.targets)}
+        return {"lora_rank": self.rank, "lora_alpha": self.alpha, "lora_home": self.home,
+                "lora_targets": list(self.targets)}
 
 
 class FinetuneParams(TrainParams):

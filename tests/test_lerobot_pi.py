@@ -217,8 +217,8 @@ def test_the_paper_profile_trains_pi05_through_lora_on_its_action_expert(tmp_pat
     assert sum(groups.values()) == trainable
     expert = base.model.paligemma_with_expert.gemma_expert.model
     assert groups["lora"] == lora_count(expert, lora.targets, lora.rank)
-    assert groups["action_expert"] == sum(p.numel() for m in ("action_in_proj", "action_out_proj", "time_mlp_in",
-                                                              "time_mlp_out") for p in getattr(base.model, m).parameters())
+    projections = ("action_in_proj", "action_out_proj", "time_mlp_in", "time_mlp_out")
+    assert groups["action_expert"] == sum(p.numel() for m in projections for p in getattr(base.model, m).parameters())
     assert groups["proj_g"] == sum(p.numel() for p in base.model.paligemma_with_expert.paligemma.model
                                    .multi_modal_projector.parameters())
     added = sum(p.numel() for p in policy.parameters()) - sum(p.numel() for p in base.parameters())
@@ -234,8 +234,9 @@ def test_finetune_lerobot_takes_the_lora_of_its_backbone(base_dir, dataset_root,
     from gift_core.train import finetune_lerobot
 
     lora = GiftLoraParams(rank=2, alpha=2, home="action_expert", targets=["q_proj", "v_proj"])
-    finetune_lerobot(base_dir, VariantParams(), dataset_root, [0], TrainParams(epochs=1, steps=1, batch_size=2, lr=1e-3),
-                     tmp_path / "tuned", progress=False, lora=lora.gift_fields())
+    params = TrainParams(epochs=1, steps=1, batch_size=2, lr=1e-3)
+    finetune_lerobot(base_dir, VariantParams(), dataset_root, [0], params, tmp_path / "tuned", progress=False,
+                     lora=lora.gift_fields())
     tuned = LeRobotVLA.from_pretrained(tmp_path / "tuned")
     assert (tuned.config.lora_rank, tuned.config.lora_home) == (2, "action_expert")
     weights, base = load_file(tmp_path / "tuned" / "model.safetensors"), load_file(base_dir / "model.safetensors")

@@ -283,8 +283,8 @@ def build_full_size(policy_type: str, vlm_dir: str | Path, gift: bool = True, **
     """lerobot's default config of `policy_type` (smolvla, pi0, pi05) at full size on the meta device: every
     parameter's shape and dtype, no memory, no weights, no download, in seconds. In bf16 as each runs on a GPU:
     π's `dtype="bfloat16"` (lerobot keeps the vision tower, the projector and the norms float32), SmolVLA's
-    every weight bf16 (lerobot loads its VLM from the hub in bf16). SmolVLA's VLM config (SmolVLM2-500M's, from code) goes
-    into `vlm_dir`. For counting parameters and weight memory, not for running."""
+    every weight bf16 (lerobot loads its VLM from the hub in bf16). SmolVLA's VLM config (SmolVLM2-500M's, from
+    code) goes into `vlm_dir`. For counting parameters and weight memory, not for running."""
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.configs.types import FeatureType, PolicyFeature
     from lerobot.policies.factory import get_policy_class
