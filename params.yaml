@@ -34,7 +34,8 @@ pretrain:
   batch_size: 64
   lr: 3.0e-4
   checkpoint_every: 500
-  precision: bfloat16        # autocast, float32 weights: 1.55x steps/s for mini-cogact, ~1x for the others (bench/train_speed.py)
+  precision: auto            # bfloat16 autocast where the CPU has native bf16 (AVX512-BF16 / AMX: 1.55x steps/s
+                             # for mini-cogact), else float32 (AVX2: bf16 ran 0.10x); `gift info` shows the choice
 
 finetune:
   epochs: 1                  # replaced by steps when steps is set
@@ -48,7 +49,7 @@ finetune:
   batch_size: 32
   lr: 3.0e-4
   checkpoint_every: 100
-  precision: float32         # bfloat16 measured 0.87-1.07x here (bench/train_speed.py)
+  precision: float32         # not auto: bfloat16 measured 0.87-1.07x even with native bf16, 0.08x on AVX2
   variants: [gift, baseline]
 
 variants:

@@ -97,8 +97,9 @@ class TrainParams(Section):
     lr: float = Field(gt=0.0, lt=1.0)
     checkpoint_every: int = Field(default=200, ge=1)   # optimiser steps between resumable checkpoints
     steps: int | None = Field(default=None, ge=1)       # optimiser steps; when set, the budget instead of epochs
-    precision: Literal["float32", "bfloat16"] = "float32"   # mini families: bfloat16 autocast, float32 weights
-                                                            # (lerobot backbones train in float32)
+    # mini families: bfloat16 autocast (float32 weights), or auto: bfloat16 where the CPU has native bf16
+    # (gift_core/hardware.py); lerobot backbones train in float32
+    precision: Literal["float32", "bfloat16", "auto"] = "float32"
 
 
 class FinetuneParams(TrainParams):

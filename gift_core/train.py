@@ -28,6 +28,7 @@ from gift_core.atomic import replace_dir, write_file
 from gift_core.config import TrainParams, VariantParams
 from gift_core.data.episodes import Episode
 from gift_core.features import FeatureCache, episode_arrays
+from gift_core.hardware import resolve_precision
 from gift_core.policies import MiniVLA, load_policy, make_policy
 from gift_core.policies.base import WEIGHTS_NAME
 
@@ -76,6 +77,7 @@ class TrainResult:
     finished: bool = False         # False when stopped early by `stop_after`
     losses: list[float] = field(default_factory=list)   # this call's losses
     seconds: float = 0.0           # wall time of this call's steps
+    precision: str = "float32"     # the forward's precision, `auto` resolved on this machine
 
     @property
     def seconds_per_epoch(self) -> float:
@@ -133,7 +135,8 @@ def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset
 
     The budget is `steps` optimiser steps when given, else `epochs` passes over the data. `precision="bfloat16"`
     runs the forward under torch.autocast (bf16 matmuls, on CPU and CUDA alike); weights, gradients and the
-    optimiser state stay float32."""
+    optimiser state stay float32. `auto` is bfloat16 where the device has native bf16 (gift_core/hardware.py);
+    the precision used is in the result and the train log, as it depends on the machine."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     optimizer = torch.optim.AdamW(trainable, lr=lr, weight_decay=0.0)
@@ -145,9 +148,10 @@ def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset
     if existing:
         step, losses = load_checkpoint(existing[-1], policy, optimizer, noise)
     policy.train()
-    result = TrainResult(out_dir, step, total, steps_per_epoch)
-    bar = tqdm(total=total, initial=step, desc=f"train {out_dir.name}", disable=not progress)
     device = next(policy.parameters()).device.type
+    precision = resolve_precision(precision, device)
+    result = TrainResult(out_dir, step, total, steps_per_epoch, precision=precision)
+    bar = tqdm(total=total, initial=step, desc=f"train {out_dir.name}", disable=not progress)
     start = time.perf_counter()
     while step < total:
         if stop_after is not None and step >= stop_after:
@@ -173,7 +177,7 @@ def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset
     if step >= total:
         policy.eval().save_pretrained(out_dir)
         log = {"steps": step, "epochs": epochs, "steps_per_epoch": steps_per_epoch, "samples": len(data),
-               "losses": losses, "final_loss": float(np.mean(losses[-steps_per_epoch:]))}
+               "precision": precision, "losses": losses, "final_loss": float(np.mean(losses[-steps_per_epoch:]))}
         write_file(out_dir / TRAIN_LOG, json.dumps(log))
         for leftover in out_dir.glob(f"{CHECKPOINT_PREFIX}*"):  # checkpoints and any a crash left half-written
             shutil.rmtree(leftover)

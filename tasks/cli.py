@@ -130,6 +130,10 @@ def info(params_file: Optional[str] = typer.Option(None, "--params"), profile: O
     params = _load(params_file, profile)
     typer.echo(f"gift profile={params.profile} params_hash={params.hash()}")
     typer.echo(f"python {sys.version.split()[0]}  torch {torch.__version__}  mujoco {mujoco.__version__}")
+    from gift_core.hardware import describe
+
+    typer.echo(f"training: {describe()}; pretrain.precision={params.pretrain.precision}, "
+               f"finetune.precision={params.finetune.precision}")
     typer.echo("stage environment: " + "  ".join(f"{key}={os.environ[key]}" for key in STAGE_ENV))
     from flows.dvc_tasks import default_jobs
 

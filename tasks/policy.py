@@ -26,6 +26,13 @@ def _log_losses(losses: list[float]) -> None:
         mlflow.log_metric("loss", losses[step], step=step)
 
 
+def _log_precision(result: train.TrainResult) -> str:
+    """The precision the run trained in (`auto` resolved on this machine): an MLflow param, and returned for
+    the stage's metrics file, so outputs that depend on the CPU say so."""
+    mlflow.log_param("precision_used", result.precision)
+    return result.precision
+
+
 def _train_split(benchmark: str) -> list[int]:
     return read_manifest(paths.split_dir(benchmark))["train"]
 
@@ -48,7 +55,8 @@ def pretrain(params: Params, backbone: str, benchmark: str) -> dict:
         _write_loss_curve(paths.METRICS / "pretrain" / f"{benchmark}-{backbone}-loss.csv", result.losses)
         policy = load_policy(out)
         metrics = {"steps": result.steps, "final_loss": result.losses[-1] if result.losses else None,
-                   "seconds": result.seconds, "params": sum(p.numel() for p in policy.parameters())}
+                   "seconds": result.seconds, "params": sum(p.numel() for p in policy.parameters()),
+                   "precision": _log_precision(result)}
         write_metrics(paths.metrics_path("pretrain", f"{benchmark}-{backbone}"), metrics)
         return metrics
 
@@ -77,7 +85,8 @@ def finetune(params: Params, backbone: str, variant: str, benchmark: str) -> dic
         params_total = sum(p.numel() for p in tuned.parameters())
         trainable = sum(p.numel() for group in tuned.gift_parameter_groups().values() for p in group)
         metrics = {"steps": result.steps, "final_loss": result.losses[-1] if result.losses else None,
-                   "seconds": result.seconds, "params_base": params_base, "params_extra": params_total - params_base,
+                   "seconds": result.seconds, "precision": _log_precision(result), "params_base": params_base,
+                   "params_extra": params_total - params_base,
                    "params_trainable": trainable}
         write_metrics(paths.metrics_path("finetune", f"{benchmark}-{backbone}-{variant}"), metrics)
         return metrics

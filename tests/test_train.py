@@ -128,3 +128,13 @@ def test_a_fresh_gift_policy_of_a_bf16_base_acts_exactly_as_its_base(bf16_base_d
     actions = [policy.predict_chunk(**batch, generator=torch.Generator().manual_seed(1))
                for policy, batch in ((base, goal_free), (gift, inputs))]
     assert torch.equal(*actions)
+
+
+def test_auto_precision_is_resolved_on_this_machine_and_logged(data, tmp_path):
+    from gift_core.hardware import resolve_precision
+
+    params = TrainParams(epochs=1, batch_size=8, lr=1e-3, precision="auto")
+    result = pretrain("mini-cogact", *data, params, tmp_path, progress=False,
+                      policy_fields={k: v for k, v in SMALL.items() if k != "state_dim"})
+    assert result.precision == resolve_precision("auto") != "auto"
+    assert json.loads((tmp_path / "train_log.json").read_text())["precision"] == result.precision
