@@ -12,6 +12,7 @@ logs/stages/STAGE.log as it runs.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 import subprocess
@@ -23,6 +24,7 @@ from prefect import get_run_logger, task
 from prefect.futures import as_completed
 from tqdm.auto import tqdm
 
+from gift_core.atomic import write_file
 from gift_core.config import Params
 
 LOG_DIR = Path("logs") / "stages"
@@ -74,18 +76,25 @@ def dvc_repro(stage: str, force: bool = False) -> dict:
     log = LOG_DIR / f"{stage}.log"
     log.parent.mkdir(parents=True, exist_ok=True)
     command = ["dvc", "--wait-for-lock", "repro", "--single-item", *(["--force"] if force else []), stage]
-    started = time.perf_counter()
+    started, wall = time.perf_counter(), time.time()
     with open(log, "w") as out:
         process = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
         with RUNNING.track(process):
             code = process.wait()
     seconds = time.perf_counter() - started
     text = log.read_text(errors="replace")
+    if not code and "Running stage" in text:   # what `gift plan` predicts from (a cached no-op keeps the last)
+        write_file(duration_path(stage), json.dumps({"stage": stage, "seconds": seconds, "started": wall}))
     if code:
         logger.error("dvc repro %s failed (%d), log %s:\n%s", stage, code, log, text[-3000:])
         raise StageFailed(f"dvc repro {stage} exited {code} (log: {log}):\n{text[-3000:]}")
     logger.info("dvc repro %s: %.1f s\n%s", stage, seconds, text[-800:])
     return {"stage": stage, "seconds": seconds, "ran": "Running stage" in text, "log": str(log)}
+
+
+def duration_path(stage: str) -> Path:
+    """logs/stages/STAGE.json: the wall seconds of the stage's last `dvc repro` that ran its command."""
+    return LOG_DIR / f"{stage}.json"
 
 
 def stage_graph(targets: list[str] | None = None, root: str = ".") -> dict[str, set[str]]:
@@ -144,10 +153,7 @@ class StageScheduler:
 
     def __init__(self, needs: dict[str, set[str]], stale: set[str], jobs: int, force: bool) -> None:
         self.needs, self.stale, self.jobs, self.force = needs, stale, jobs, force
-        self.downstream = {stage: 0 for stage in needs}
-        for stage in needs:
-            for upstream in _ancestors(stage, needs):
-                self.downstream[upstream] += 1
+        self.downstream = downstream_counts(needs)
         self.pending, self.running = dict(needs), {}
         self.results: list[dict] = []
         self.reran: set[str] = set()   # the stages whose command ran (their dependents must ask DVC)
@@ -177,10 +183,7 @@ class StageScheduler:
         skipped = True
         while skipped and not self.failed and not RUNNING.stopping.is_set():
             skipped = False
-            blocked = self.pending.keys() | self.running.keys()
-            ready = sorted((s for s, deps in self.pending.items() if not deps & blocked),
-                           key=lambda s: (-self.downstream[s], s))
-            for stage in ready:
+            for stage in ready_stages(self.pending, self.running.keys(), self.downstream):
                 if stage not in self.stale and not self.needs[stage] & self.reran:
                     del self.pending[stage]   # up to date, and nothing upstream of it reran
                     self.results.append({"stage": stage, "seconds": 0.0, "ran": False, "log": None})
@@ -204,6 +207,22 @@ class StageScheduler:
         if result["ran"]:
             self.reran.add(stage)
             self.bar.write(f"Running stage '{stage}': done in {result['seconds']:.0f} s (log: {result['log']})")
+
+
+def downstream_counts(needs: dict[str, set[str]]) -> dict[str, int]:
+    """stage -> how many stages depend on it, directly or not: the scheduler's priority."""
+    downstream = {stage: 0 for stage in needs}
+    for stage in needs:
+        for upstream in _ancestors(stage, needs):
+            downstream[upstream] += 1
+    return downstream
+
+
+def ready_stages(pending: dict[str, set[str]], running, downstream: dict[str, int]) -> list[str]:
+    """The pending stages that depend on no pending or running stage, in the order they start: the most
+    stages downstream first, then by name. `gift plan` (flows/plan.py) predicts with the same rule."""
+    blocked = pending.keys() | set(running)
+    return sorted((s for s, deps in pending.items() if not deps & blocked), key=lambda s: (-downstream[s], s))
 
 
 def _ancestors(stage: str, needs: dict[str, set[str]]) -> set[str]:

@@ -268,6 +268,20 @@ def timing(params_file: Optional[str] = typer.Option(None, "--params"),
                f"DVC, the scheduler")
 
 
+@app.command()
+def plan(targets: list[str] = typer.Argument(None, help="dvc targets (default: everything)"),
+         cores: list[int] = typer.Option(None, "--cores", help="cores, i.e. stages at once (repeatable; "
+                                         "default: this machine's `gift pipeline --jobs`)")):
+    """Predict how long `targets` take on N cores: the pipeline's scheduler replayed over the DVC DAG with
+    every stage's last measured wall time (logs/stages/STAGE.json), and the critical path (flows/plan.py)."""
+    from flows.dvc_tasks import default_jobs, stage_graph
+    from flows.plan import measured_seconds, report
+
+    needs = stage_graph(targets or None)
+    seconds, missing = measured_seconds(needs)
+    typer.echo(report(needs, seconds, missing, cores or [default_jobs()]))
+
+
 def covered_seconds(spans: list[tuple[float, float]]) -> float:
     """Length of the union of (start, end) intervals: the wall time during which any stage ran."""
     covered, reach = 0.0, float("-inf")

@@ -1,0 +1,68 @@
+"""`gift plan`: the pipeline's scheduler replayed on a clock predicts what a DAG of stages takes on N cores."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from flows.plan import simulate
+from test_prefect import STAMP, api_url, dvc_repo, repro_flow, span  # noqa: F401 (api_url: the server fixture)
+
+# z -> y -> x is a chain; a and b are long and independent. The scheduler starts the stage with most stages
+# downstream first (z), so on 2 cores the chain runs beside a, b after y: 5 s. Starting by name (a, b first)
+# would take 6 s.
+NEEDS = {"a": set(), "b": set(), "z": set(), "y": {"z"}, "x": {"y"}}
+SECONDS = {"a": 3.0, "b": 3.0, "z": 1.0, "y": 1.0, "x": 1.0}
+
+
+def test_the_plan_starts_stages_by_the_schedulers_priority():
+    schedule = simulate(NEEDS, SECONDS, 2)
+    assert schedule.start == {"z": 0, "a": 0, "y": 1, "b": 2, "x": 3}
+    assert schedule.makespan == 5
+    assert schedule.critical_path() == [("z", "dependency"), ("y", "dependency"), ("b", "core")]
+    assert simulate(NEEDS, SECONDS, 1).makespan == sum(SECONDS.values())
+    unlimited = simulate(NEEDS, SECONDS, 5)
+    assert unlimited.makespan == 3 and [s for s, _ in unlimited.critical_path()] == ["z", "y", "x"]
+
+
+def test_an_unmeasured_stage_counts_as_zero_and_a_bad_core_count_fails():
+    assert simulate(NEEDS, {"a": 3.0}, 2).makespan == 3
+    with pytest.raises(ValueError, match="cores must be >= 1"):
+        simulate(NEEDS, SECONDS, 0)
+
+
+# ---- against real runs of the scheduler: DVC stages that sleep, so the core count does not change them ----
+
+@pytest.mark.slow   # a Prefect server and 10 `dvc repro` processes: 70-150 s on 2 busy cores
+def test_the_plan_from_a_one_job_run_predicts_the_two_job_run(api_url, tmp_path, monkeypatch):
+    from flows.dvc_tasks import duration_path
+    from flows.plan import measured_seconds
+    from tasks.cli import app
+
+    sleeps = {"a": 4, "b": 4, "z": 1, "y": 1, "x": 1}
+    repo = dvc_repo(tmp_path / "repo", {
+        name: {"cmd": STAMP.format(sleep=sleeps[name], out=f"{name}.txt"), "outs": [f"{name}.txt"],
+               **({"deps": [f"{dep}.txt" for dep in NEEDS[name]]} if NEEDS[name] else {})} for name in NEEDS})
+    monkeypatch.chdir(repo)
+    repro_flow(jobs=1)
+    one_job, missing = measured_seconds(NEEDS)
+    assert not missing
+    assert sum(one_job.values()) == pytest.approx(measured_span(NEEDS, duration_path), rel=0.05)
+    predicted = simulate(NEEDS, one_job, 2)
+    repro_flow(jobs=2, force=True)
+    measured = measured_span(NEEDS, duration_path)
+    assert abs(predicted.makespan - measured) <= 0.15 * measured, (predicted.makespan, measured, one_job)
+    started = sorted(NEEDS, key=lambda stage: span(repo / f"{stage}.txt")[0])
+    assert started == sorted(NEEDS, key=lambda stage: predicted.start[stage])   # the order the plan says
+    output = CliRunner().invoke(app, ["plan", "--cores", "2"]).output   # from the two-job run's records
+    path = simulate(NEEDS, measured_seconds(NEEDS)[0], 2).critical_path()
+    assert "5 stages" in output and f"critical path (min): {path[0][0]} " in output, output
+    assert all(stage in output.splitlines()[-1] for stage, _ in path), output
+
+
+def measured_span(stages, duration_path) -> float:
+    """Wall seconds from the first stage's start to the last one's end, from the scheduler's records."""
+    records = [json.loads(duration_path(stage).read_text()) for stage in stages]
+    return max(r["started"] + r["seconds"] for r in records) - min(r["started"] for r in records)
