@@ -22,7 +22,7 @@ from tasks.tracking import pipeline_run
 
 ROOT = Path(__file__).resolve().parent.parent
 WORKERS, RUNS, STEPS = 4, 2, 100
-# N interpreters importing mlflow, then 800 metric writes between them: 60-90 s on 2 cores under load 7-9
+# N interpreters importing mlflow, then 800 metric writes between them: 170 s on 2 cores at load ~15
 pytestmark = pytest.mark.slow
 
 WORKER = r"""
