@@ -33,6 +33,7 @@ from gift_core.atomic import replace_dir, write_file
 from gift_core.config import TrainParams, VariantParams
 from gift_core.data.episodes import Episode
 from gift_core.features import FeatureCache, episode_arrays
+from gift_core.hardware import resolve_precision
 from gift_core.policies import MiniVLA, load_policy, make_policy
 from gift_core.policies.base import WEIGHTS_NAME
 
@@ -85,6 +86,7 @@ class TrainResult:
     finished: bool = False         # False when stopped early by `stop_after`
     losses: list[float] = field(default_factory=list)   # this call's losses
     seconds: float = 0.0           # wall time of this call's steps
+    precision: str = "float32"     # the forward's precision, `auto` resolved on this machine
 
     @property
     def seconds_per_epoch(self) -> float:
@@ -175,7 +177,8 @@ def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset
 
     The budget is `steps` optimiser steps when given, else `epochs` passes over the data. `precision="bfloat16"`
     runs the forward under torch.autocast (bf16 matmuls, on CPU and CUDA alike); weights, gradients and the
-    optimiser state stay float32."""
+    optimiser state stay float32. `auto` is bfloat16 where the device has native bf16 (gift_core/hardware.py);
+    the precision used is in the result and the train log, as it depends on the machine."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     optimizer = torch.optim.AdamW(trainable, lr=lr, weight_decay=0.0)
@@ -183,6 +186,8 @@ def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset
     steps_per_epoch = math.ceil(len(data) / batch_size)
     total = steps or epochs * steps_per_epoch
     step, losses = 0, []
+    device = next(policy.parameters()).device.type
+    precision = resolve_precision(precision, device)
     saved = checkpoint_dir(out_dir)
     key = run_key(policy, data, total=total, batch_size=batch_size, lr=lr, seed=seed, use_goals=use_goals,
                   precision=precision, trainable=[list(p.shape) for p in trainable])
@@ -193,9 +198,8 @@ def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset
     elif saved.exists():   # another run's (other settings, data or starting weights): not resumed
         shutil.rmtree(saved)
     policy.train()
-    result = TrainResult(out_dir, step, total, steps_per_epoch)
+    result = TrainResult(out_dir, step, total, steps_per_epoch, precision=precision)
     bar = tqdm(total=total, initial=step, desc=f"train {out_dir.name}", disable=not progress)
-    device = next(policy.parameters()).device.type
     start = time.perf_counter()
     while step < total:
         if stop_after is not None and step >= stop_after:
@@ -220,7 +224,7 @@ def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset
     result.seconds = time.perf_counter() - start
     if step >= total:
         log = {"steps": step, "epochs": epochs, "steps_per_epoch": steps_per_epoch, "samples": len(data),
-               "losses": losses, "final_loss": float(np.mean(losses[-steps_per_epoch:]))}
+               "precision": precision, "losses": losses, "final_loss": float(np.mean(losses[-steps_per_epoch:]))}
         save_final(out_dir, policy.eval(), log)
         shutil.rmtree(saved, ignore_errors=True)
         result.finished = True

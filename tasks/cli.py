@@ -130,6 +130,10 @@ def info(params_file: Optional[str] = typer.Option(None, "--params"), profile: O
     params = _load(params_file, profile)
     typer.echo(f"gift profile={params.profile} params_hash={params.hash()}")
     typer.echo(f"python {sys.version.split()[0]}  torch {torch.__version__}  mujoco {mujoco.__version__}")
+    from gift_core.hardware import describe
+
+    typer.echo(f"training: {describe()}; pretrain.precision={params.pretrain.precision}, "
+               f"finetune.precision={params.finetune.precision}")
     typer.echo("stage environment: " + "  ".join(f"{key}={os.environ[key]}" for key in STAGE_ENV))
     from flows.dvc_tasks import default_jobs
 
@@ -265,6 +269,20 @@ def timing(params_file: Optional[str] = typer.Option(None, "--params"),
         typer.echo(f"{stage:<18}{counts[stage]:>5}{value / 60:>9.1f}{100 * value / max(stage_seconds, 1e-9):>6.0f}%")
     typer.echo(f"{'(no stage running)':<18}{'':>5}{(total - busy) / 60:>9.1f}{'':>7}  of the wall time: start-up, "
                f"DVC, the scheduler")
+
+
+@app.command()
+def plan(targets: list[str] = typer.Argument(None, help="dvc targets (default: everything)"),
+         cores: list[int] = typer.Option(None, "--cores", help="cores, i.e. stages at once (repeatable; "
+                                         "default: this machine's `gift pipeline --jobs`)")):
+    """Predict how long `targets` take on N cores: the pipeline's scheduler replayed over the DVC DAG with
+    every stage's last measured wall time (logs/stages/STAGE.json), and the critical path (flows/plan.py)."""
+    from flows.dvc_tasks import default_jobs, stage_graph
+    from flows.plan import measured_seconds, report
+
+    needs = stage_graph(targets or None)
+    seconds, missing = measured_seconds(needs)
+    typer.echo(report(needs, seconds, missing, cores or [default_jobs()]))
 
 
 def covered_seconds(spans: list[tuple[float, float]]) -> float:

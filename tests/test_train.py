@@ -141,3 +141,13 @@ def test_a_checkpoint_of_another_run_is_not_resumed(data, base_dir, tmp_path):
         finetune(base_dir, GIFT, *data, params, tmp_path / "run", seed=3, stop_after=4, progress=False)
         again = finetune(base_dir, GIFT, *data, changed, tmp_path / "run", seed=seed, progress=False)
         assert again.finished and len(again.losses) == 12
+
+
+def test_auto_precision_is_resolved_on_this_machine_and_logged(data, tmp_path):
+    from gift_core.hardware import resolve_precision
+
+    params = TrainParams(epochs=1, batch_size=8, lr=1e-3, precision="auto")
+    result = pretrain("mini-cogact", *data, params, tmp_path, progress=False,
+                      policy_fields={k: v for k, v in SMALL.items() if k != "state_dim"})
+    assert result.precision == resolve_precision("auto") != "auto"
+    assert json.loads((tmp_path / "train_log.json").read_text())["precision"] == result.precision
