@@ -57,17 +57,53 @@ INTERVAL_NOTE = ("Cells: success % [95% interval]; per task the Wilson interval,
                  f"({stats.BOOTSTRAP_RESAMPLES} resamples, seed {stats.BOOTSTRAP_SEED}).")
 
 
-def load_evaluations(metrics_dir: Path) -> dict[tuple, dict]:
-    """(backbone, policy, benchmark, setting, source, seed) -> that setting's metrics, plus its
-    `trials_per_task` and its per-episode records (`episodes`, empty for files written before they existed)."""
-    runs = {}
+@dataclass
+class Evaluations:
+    """The runs the tables read, and the files left out with the reason (the report lists them)."""
+    runs: dict[tuple, dict]        # (backbone, policy, benchmark, setting, source, seed) -> that setting's metrics
+    ignored: dict[str, str]        # file name -> why it is not read
+
+
+def load_evaluations(metrics_dir: Path, produced: set[str] | None = None, seeds: str = "evaluation",
+                     seed_range: range | None = None) -> Evaluations:
+    """Every run of one seed range: (backbone, policy, benchmark, setting, source, seed) -> that setting's
+    metrics, plus its `trials_per_task` and its per-episode records (`episodes`, empty for older files).
+
+    Left out, with the reason: a file not in `produced` (the names the current stages write: an old goal
+    source's run that DVC left behind), a run on another seed range than `seeds` (a validation run), and a
+    run whose episodes' seeds are not `seed_range`."""
+    runs, ignored = {}, {}
     for path in sorted(Path(metrics_dir).glob("*.json")):
         m = json.loads(path.read_text())
+        why = _left_out(path.name, m, produced, seeds, seed_range)
+        if why:
+            ignored[path.name] = why
+            continue
         for setting, values in m["settings"].items():
             episodes = [e for e in m.get("episodes", []) if e["setting"] == setting]
             runs[(m["backbone"], m["policy"], m["benchmark"], setting, m["source"], int(m["seed"]))] = {
                 **values, "trials_per_task": m["trials_per_task"], "episodes": episodes}
-    return runs
+    return Evaluations(runs, ignored)
+
+
+def _left_out(name: str, m: dict, produced: set[str] | None, seeds: str, seed_range: range | None) -> str | None:
+    if produced is not None and name not in produced:
+        return "no stage of dvc.yaml writes it"
+    if m.get("seeds", "evaluation") != seeds:   # files from before the field existed are evaluation runs
+        return f"{m['seeds']} seeds, not {seeds}"
+    found = sorted({int(e["seed"]) for e in m.get("episodes", [])})
+    if seed_range is not None and found and found != list(seed_range):
+        return (f"episode seeds {found[0]}..{found[-1]} ({len(found)}), not "
+                f"{seed_range.start}..{seed_range.stop - 1} ({len(seed_range)})")
+    return None
+
+
+def ignored_note(ignored: dict[str, str]) -> str:
+    """A Markdown section naming every metrics file the tables left out, and why."""
+    if not ignored:
+        return ""
+    lines = [f"- `{name}`: {why}" for name, why in sorted(ignored.items())]
+    return "### Metrics files not read\n\n" + "\n".join(lines) + "\n"
 
 
 def pct(value: float | None) -> str:
@@ -80,13 +116,9 @@ def cell(value: Value, signed: bool = False) -> str:
     return pct(value)
 
 
-def _find(runs: dict, backbone: str, policy: str, benchmark: str, setting: str, source: str, seed: int) -> dict | None:
-    # base and baseline policies take no goal, so any source's run of them is the same policy
-    if policy in ("base", "baseline"):
-        for key, m in runs.items():
-            if key[:4] == (backbone, policy, benchmark, setting):
-                return m
-        return None
+def find_run(runs: dict, backbone: str, policy: str, benchmark: str, setting: str, source: str,
+             seed: int) -> dict | None:
+    """Exactly that run: a base or baseline run is found under the goal source of the table it belongs to."""
     return runs.get((backbone, policy, benchmark, setting, source, seed))
 
 
@@ -149,7 +181,7 @@ def main_results(runs: dict, backbones: list[str], policies: list[str], benchmar
             found = {}
             for policy in policies:
                 for goals in (gift_sources if policy == "gift" else [source]):
-                    m = _find(runs, backbone, policy, benchmark, setting, goals, seed)
+                    m = find_run(runs, backbone, policy, benchmark, setting, goals, seed)
                     if policy == "gift" and m is None and goals != source:
                         continue          # the editor-goal run is optional
                     series = _series(policy, goals)
@@ -165,7 +197,7 @@ def main_results(runs: dict, backbones: list[str], policies: list[str], benchmar
                         diff = difference_values(found[gift], found[reference], setting, tasks)
                         rows.append([_abbrev(setting), f"Δ {backbone}: {gift} − {reference}",
                                      *(cell(v, signed=True) for v in diff)])
-    title = f"Main results on {benchmark}: success rate (%) per task (goal seed {seed})"
+    title = f"Main results on {benchmark}: success rate (%) per task (`{source}` goals, goal seed {seed})"
     note = INTERVAL_NOTE + " GIFT with GT goals is the upper bound of GIFT with the editor's goals."
     return Table(f"main_{benchmark}", title, header, rows, chart, note=note)
 
@@ -186,7 +218,7 @@ def _variant_table(name: str, title: str, runs: dict, rows_spec: list[tuple[str,
                    first_columns: list[str]) -> Table:
     rows, chart = [], {}
     for policy, label, *extra in rows_spec:
-        values = success_values(_find(runs, backbone, policy, benchmark, setting, source, seed), setting, tasks)
+        values = success_values(find_run(runs, backbone, policy, benchmark, setting, source, seed), setting, tasks)
         rows.append([label, *extra, *map(cell, values)])
         _chart_row(chart, tasks + ["Avg."], "", label, values)
     return Table(name, title, [*first_columns, *tasks, "Avg."], rows, chart, note=INTERVAL_NOTE)
@@ -217,7 +249,7 @@ def _columns_table(name: str, title: str, found: dict[str, dict | None], setting
 
 
 def goal_quality(runs, backbone, benchmark, setting, tasks, seed) -> Table:
-    found = {label: _find(runs, backbone, "gift", benchmark, setting, s, seed) for s, label in GOAL_COLUMNS}
+    found = {label: find_run(runs, backbone, "gift", benchmark, setting, s, seed) for s, label in GOAL_COLUMNS}
     title = f"GIFT success (%) under varying goal quality ({backbone}, {SETTING_NAMES[setting]}; injector fixed)"
     return _columns_table("ablation_goal_quality", title, found, setting, tasks, "Task")
 
@@ -225,7 +257,7 @@ def goal_quality(runs, backbone, benchmark, setting, tasks, seed) -> Table:
 def seed_robustness(runs, backbone, benchmark, setting, tasks, source, seeds: list[int]) -> Table:
     """Per seed the success with its interval; the spread over seeds is the population std (numpy ddof=0),
     the convention of the paper's ± values."""
-    found = {f"Seed {s}": _find(runs, backbone, "gift", benchmark, setting, source, s) for s in seeds}
+    found = {f"Seed {s}": find_run(runs, backbone, "gift", benchmark, setting, source, s) for s in seeds}
     title = f"Robustness to editing seeds ({backbone}, {SETTING_NAMES[setting]}, `{source}` goals): success (%)"
     table = _columns_table("seed_robustness", title, found, setting, tasks, "Task",
                            ("Mean ± Std (population, ddof=0)",))
@@ -249,8 +281,8 @@ def overhead(runs: dict, finetunes: dict[str, dict], goal_stats: dict, backbones
               "Ep. cost (B / G)", "Overhead"]
     rows, chart = [], {}
     for backbone in backbones:
-        base = _find(runs, backbone, "base", benchmark, setting, source, seed)
-        gift = _find(runs, backbone, "gift", benchmark, setting, source, seed)
+        base = find_run(runs, backbone, "base", benchmark, setting, source, seed)
+        gift = find_run(runs, backbone, "gift", benchmark, setting, source, seed)
         tune = finetunes.get(f"{benchmark}-{backbone}-gift", {})
         if not (base and gift):
             rows.append([backbone] + ["n/a"] * (len(header) - 1))

@@ -62,18 +62,19 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
     """Roll out one policy on one benchmark, in `setting` or else every setting of the benchmark's.
 
     `seeds`: the `evaluation` (test) range, or the `validation` range recipes are chosen on; a validation
-    run writes its metrics under a name ending in `-validation`."""
+    run writes its metrics to metrics/evaluate_validation/, apart from the test runs the report reads."""
     if variant != "base" and variant not in params.variants:
         raise ValueError(f"unknown policy variant {variant!r}; valid: ['base', *{sorted(params.variants)}]")
     uses_goal = variant != "base" and params.variants[variant].goal
     settings = [setting] if setting else params.settings_of(benchmark)
-    name = evaluation_name(backbone, variant, benchmark, source, seed) + ("" if seeds == "evaluation" else f"-{seeds}")
+    name = evaluation_name(backbone, variant, benchmark, source, seed)
+    folder = "evaluate" if seeds == "evaluation" else f"evaluate_{seeds}"
     specs = rollouts.eval_specs(benchmark, benchmark_spec(params, benchmark).task_families, settings,
                                 params.evaluate.trials_per_task, params.seed_offset_of(seeds))
     # goal_source: the goals of the table this run belongs to (base and baseline runs read none: uses_goal)
     tags = {"backbone": backbone, "variant": variant, "benchmark": benchmark, "settings": ",".join(settings),
             "goal_source": source, "uses_goal": str(uses_goal).lower(), "goal_seed": str(seed), "seeds": seeds}
-    with stage_run(params, "evaluate", f"evaluate-{name}", tags=tags,
+    with stage_run(params, "evaluate", f"{folder}-{name}", tags=tags,
                    log_params={"seed": seed, "trials_per_task": params.evaluate.trials_per_task}):
         goals = None
         if uses_goal:
@@ -89,7 +90,7 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
                          for s in settings},
             "episodes": episode_records(summary["records"]),
         }
-        write_metrics(paths.metrics_path("evaluate", name), metrics)
+        write_metrics(paths.metrics_path(folder, name), metrics)
         mlflow.log_table(pd.DataFrame(metrics["episodes"], columns=EPISODE_FIELDS), artifact_file="episodes.json")
         return {s: m["success_mean"] for s, m in metrics["settings"].items()}
 

@@ -22,8 +22,25 @@ def _read_dir(directory: Path) -> dict[str, dict]:
     return {p.stem: json.loads(p.read_text()) for p in sorted(Path(directory).glob("*.json"))}
 
 
-def build_tables(params: Params) -> list[report.Table]:
-    runs = report.load_evaluations(paths.METRICS / "evaluate")
+def produced_files(directory: Path) -> set[str]:
+    """The names of the files in `directory` that a stage of the current dvc.yaml writes (DVC resolves its
+    templates against params.yaml)."""
+    from dvc.repo import Repo
+
+    with Repo() as repo:
+        outs = [Path(out.def_path) for stage in repo.index.stages for out in stage.outs]
+    return {out.name for out in outs if out.parent == Path(directory)}
+
+
+def load_evaluations(params: Params) -> report.Evaluations:
+    """The test-seed runs that the current dvc.yaml's evaluation stages write; anything else is left out."""
+    directory = paths.METRICS / "evaluate"
+    offset = params.seed_offset_of("evaluation")
+    return report.load_evaluations(directory, produced_files(directory), "evaluation",
+                                   range(offset, offset + params.evaluate.trials_per_task))
+
+
+def build_tables(params: Params, runs: dict) -> list[report.Table]:
     seed, source, ab = params.goals.seed, params.evaluate.goal_source, params.ablations
     tasks = params.benchmarks[ab.benchmark].task_families
     tables = [report.main_results(runs, params.backbones, params.evaluate.policies, b, params.settings_of(b),
@@ -52,18 +69,18 @@ def initials(setting: str) -> str:
     return "".join(word[0] for word in setting.split("_")).upper()   # visual_matching -> VM
 
 
-def write_summary(params: Params) -> list[Path]:
+def write_summary(params: Params, runs: dict) -> list[Path]:
     """The headline numbers, one small file per benchmark and backbone: the main results' success mean of
-    each policy in each setting ({policy: {"VM": mean, "VA": mean}}), so `dvc metrics show` is a few short rows."""
-    runs = report.load_evaluations(paths.METRICS / "evaluate")
+    each policy in each setting ({policy: {"VM": mean, "VA": mean}}), so `dvc metrics show` is a few short rows.
+    The runs are those of the main table (report.find_run), so the two agree."""
     source, seed = params.evaluate.goal_source, params.goals.seed
     SUMMARY.mkdir(parents=True, exist_ok=True)
     written = []
     for benchmark in params.evaluate.benchmarks:
         for backbone in params.backbones:
-            summary = {policy: {initials(setting): round(runs[key]["success_mean"], 4)
+            summary = {policy: {initials(setting): round(m["success_mean"], 4)
                                 for setting in params.settings_of(benchmark)
-                                if (key := (backbone, policy, benchmark, setting, source, seed)) in runs}
+                                if (m := report.find_run(runs, backbone, policy, benchmark, setting, source, seed))}
                        for policy in params.evaluate.policies}
             path = SUMMARY / f"{benchmark}-{backbone}.json"
             write_file(path, json.dumps(summary, indent=1, sort_keys=True) + "\n")
@@ -75,12 +92,15 @@ def write_summary(params: Params) -> list[Path]:
 def report_stage(params: Params) -> dict:
     with stage_run(params, "report", "report"):
         TABLES.mkdir(parents=True, exist_ok=True)
-        tables = build_tables(params)
-        trials = params.evaluate.trials_per_task
+        evaluations = load_evaluations(params)
+        tables = build_tables(params, evaluations.runs)
+        trials, offset = params.evaluate.trials_per_task, params.seed_offset_of("evaluation")
         intro = (f"# gift results ({params.profile} profile)\n\nEvery number comes from a metrics file written by "
-                 f"a pipeline stage. Success rates use {trials} trials per task and setting, on the same seeds for "
-                 "every policy; intervals are 95% (Wilson per task, paired bootstrap over seeds for averages "
-                 "and differences).\n\n")
+                 f"a stage of the current dvc.yaml. Success rates use {trials} trials per task and setting, on the "
+                 f"same test seeds for every policy ({offset}..{offset + trials - 1}); intervals are 95% (Wilson "
+                 "per task, paired bootstrap over seeds for averages and differences).\n\n")
+        for name, why in evaluations.ignored.items():
+            print(f"report: not read: metrics/evaluate/{name} ({why})")
         for table in tables:
             write_file(TABLES / f"{table.name}.md", table.markdown())
             figure = report.bar_chart(table, FIGURES / f"{table.name}.png")
@@ -88,8 +108,8 @@ def report_stage(params: Params) -> dict:
                 mlflow.log_artifact(str(figure), "figures")
                 mlflow.log_artifact(str(figure.with_suffix(".svg")), "figures")
         summary = TABLES / "README.md"
-        write_file(summary, intro + "\n".join(t.markdown() for t in tables))
+        write_file(summary, intro + "\n".join([*(t.markdown() for t in tables), report.ignored_note(evaluations.ignored)]))
         mlflow.log_artifacts(str(TABLES), "tables")
-        for path in write_summary(params):
+        for path in write_summary(params, evaluations.runs):
             mlflow.log_artifact(str(path), "summary")
-        return {"tables": [t.name for t in tables]}
+        return {"tables": [t.name for t in tables], "not_read": sorted(evaluations.ignored)}

@@ -23,6 +23,7 @@ import json
 from pathlib import Path
 from gift_core.config import load_params
 from tasks.evaluate import evaluation_name
+from gift_core.report import load_evaluations
 from tasks.report import write_summary
 
 params = load_params()
@@ -36,7 +37,7 @@ for benchmark in params.evaluate.benchmarks:
             path.write_text(json.dumps({"backbone": backbone, "policy": policy, "benchmark": benchmark,
                                         "source": source, "seed": seed, "trials_per_task": trials,
                                         "settings": settings}))
-write_summary(params)
+write_summary(params, load_evaluations(Path("metrics/evaluate")).runs)
 """
 
 DVC_YAML = """

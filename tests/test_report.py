@@ -5,11 +5,15 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from gift_core import report, stats
+
+ROOT = Path(__file__).resolve().parent.parent
 
 TASKS = ["pick", "move_near", "drawer", "stack"]
 SETTINGS = ["visual_matching", "variant_aggregation"]
@@ -18,17 +22,21 @@ OFFSET = 100000
 
 def write_evaluation(directory, backbone: str, policy: str, source: str, rates: dict[str, float],
                      trials: int = 24, seed: int = 42, benchmark: str = "tabletop", settings=SETTINGS,
-                     episodes: bool = True, rng_seed: int = 0) -> dict:
+                     episodes: bool = True, rng_seed: int = 0, seeds: str = "evaluation", offset: int = OFFSET,
+                     name: str | None = None, exact: bool = False) -> dict:
     """An evaluate metrics file as tasks/evaluate.py writes it; trial i of a task succeeds when the seed's
-    shared 'difficulty' u_i is below the rate (so policies are positively correlated across seeds)."""
-    difficulty = np.random.default_rng(rng_seed).random((len(settings), len(TASKS), trials))
+    shared 'difficulty' u_i is below the rate (so policies are positively correlated across seeds).
+    `exact`: u_i = (i + 0.5) / trials, so a rate r is exactly r x trials successes."""
+    shape = (len(settings), len(TASKS), trials)
+    difficulty = (np.broadcast_to((np.arange(trials) + 0.5) / trials, shape) if exact
+                  else np.random.default_rng(rng_seed).random(shape))
     records, per_setting = [], {}
     for s, setting in enumerate(settings):
         success = {}
         for t, task in enumerate(TASKS):
             wins = difficulty[s, t] < rates[task]
             success[task] = float(wins.mean())
-            records += [{"task": task, "setting": setting, "seed": OFFSET + i, "success": bool(w), "length": 20}
+            records += [{"task": task, "setting": setting, "seed": offset + i, "success": bool(w), "length": 20}
                         for i, w in enumerate(wins)]
         per_setting[setting] = {"episodes": trials * len(TASKS), "success": success,
                                 "episode_length": {t: 20.0 for t in TASKS},
@@ -36,12 +44,13 @@ def write_evaluation(directory, backbone: str, policy: str, source: str, rates: 
                                 "step_latency_ms": 2.0 if policy == "base" else 2.5, "reset_latency_ms": 1.0,
                                 "episode_seconds": 1.0 if policy == "base" else 1.2}
     metrics = {"backbone": backbone, "policy": policy, "benchmark": benchmark, "source": source, "seed": seed,
-               "uses_goal": policy not in ("base", "baseline"), "trials_per_task": trials, "wall_seconds": 1.0,
-               "settings": per_setting}
+               "uses_goal": policy not in ("base", "baseline"), "seeds": seeds, "trials_per_task": trials,
+               "wall_seconds": 1.0, "settings": per_setting}
     if episodes:
         metrics["episodes"] = sorted(records, key=lambda r: (r["setting"], r["task"], r["seed"]))
     directory.mkdir(parents=True, exist_ok=True)
-    (directory / f"{backbone}-{policy}-{benchmark}-{source}-{seed}.json").write_text(json.dumps(metrics))
+    name = name or f"{backbone}-{policy}-{benchmark}-{source}-{seed}.json"
+    (directory / name).write_text(json.dumps(metrics))
     return metrics
 
 
@@ -55,7 +64,7 @@ def runs(tmp_path):
     for policy, rates in RATES.items():
         write_evaluation(evaluate, "mini-cogact", policy, "gt", rates)
     write_evaluation(evaluate, "mini-cogact", "gift", "ours", {t: r - 0.1 for t, r in RATES["gift"].items()})
-    return report.load_evaluations(evaluate)
+    return report.load_evaluations(evaluate).runs
 
 
 def _cells(table: report.Table, label: str, setting: str = "VM") -> list[str]:
@@ -98,7 +107,7 @@ def test_differences_pair_by_seed(runs):
 
 def test_files_without_episodes_still_render(tmp_path):
     write_evaluation(tmp_path, "mini-pi0", "base", "gt", RATES["base"], trials=12, episodes=False)
-    runs = report.load_evaluations(tmp_path)
+    runs = report.load_evaluations(tmp_path).runs
     table = report.main_results(runs, ["mini-pi0"], ["base"], "tabletop", ["visual_matching"], TASKS, "gt", 42)
     m = runs[("mini-pi0", "base", "tabletop", "visual_matching", "gt", 42)]
     cells = _cells(table, "mini-pi0")
@@ -110,7 +119,7 @@ def test_seed_table_uses_population_std(tmp_path):
     for seed, shift in ((42, 0.0), (22, 0.1), (62, -0.1)):
         write_evaluation(tmp_path, "mini-cogact", "gift", "ours", {t: r + shift for t, r in RATES["gift"].items()},
                          seed=seed, settings=["visual_matching"], rng_seed=seed)
-    runs = report.load_evaluations(tmp_path)
+    runs = report.load_evaluations(tmp_path).runs
     table = report.seed_robustness(runs, "mini-cogact", "tabletop", "visual_matching", TASKS, "ours", [42, 22, 62])
     assert table.header[-1] == "Mean ± Std (population, ddof=0)"
     means = [100 * runs[("mini-cogact", "gift", "tabletop", "visual_matching", "ours", s)]["success_mean"]
@@ -161,3 +170,76 @@ def test_figure_takes_a_bound_a_rounding_error_past_its_estimate(tmp_path):
     table = report.Table(name="t", title="t", header=["x"], rows=[["1"]],
                          chart={"VM Avg.": {"mini-cogact": {"base": Interval(0.140625, 0.1406250000001, 0.19)}}})
     assert report.bar_chart(table, tmp_path / "t.png").exists()
+
+
+def _average(cell: str) -> float:
+    return float(cell.split()[0])
+
+
+def test_every_row_reads_the_exact_run_of_the_current_stages(tmp_path, monkeypatch):
+    """Issue #23's case. The main results use `ours` goals (as profiles/paper.yaml does); the `gt` runs of the
+    embedded default are still in metrics/evaluate (DVC leaves an old source's files), and so is a validation
+    run as `run-stage evaluate --seeds validation` wrote it before. Now: base 0/8, GIFT 4/8 per task; the stale
+    gt base 8/8. The table must read base 0.0 and GIFT - base +50.0 (it read base 100.0 and -50.0)."""
+    from dvc.repo import Repo
+
+    from gift_core.config import load_params
+    from tasks import report as report_stage
+
+    raw = yaml.safe_load((ROOT / "params.yaml").read_text())
+    raw["backbones"] = ["mini-cogact"]
+    raw["evaluate"].update(benchmarks=["tabletop"], goal_source="ours", extra_goal_sources=[], trials_per_task=8)
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
+    (tmp_path / "dvc.yaml").write_text((ROOT / "dvc.yaml").read_text())
+    Repo.init(str(tmp_path), no_scm=True).close()
+    monkeypatch.chdir(tmp_path)
+    params = load_params(tmp_path / "params.yaml")
+    evaluate = tmp_path / "metrics" / "evaluate"
+    rate = {"none": dict.fromkeys(TASKS, 0.0), "half": dict.fromkeys(TASKS, 0.5), "all": dict.fromkeys(TASKS, 1.0)}
+    now = {"base": write_evaluation(evaluate, "mini-cogact", "base", "ours", rate["none"], trials=8, exact=True),
+           "gift": write_evaluation(evaluate, "mini-cogact", "gift", "ours", rate["half"], trials=8, exact=True)}
+    for policy in ("base", "gift"):   # the embedded default's runs, left behind
+        write_evaluation(evaluate, "mini-cogact", policy, "gt", rate["all"], trials=8)
+    write_evaluation(evaluate, "mini-cogact", "base", "ours", rate["all"], trials=8, seeds="validation",
+                     offset=params.evaluate.validation_seed_offset,
+                     name="mini-cogact-base-tabletop-ours-42-validation.json")
+    assert [s["success"] for s in now["gift"]["settings"].values()] == [rate["half"]] * 2
+
+    evaluations = report_stage.load_evaluations(params)
+    assert evaluations.ignored == {
+        "mini-cogact-base-tabletop-gt-42.json": "no stage of dvc.yaml writes it",
+        "mini-cogact-gift-tabletop-gt-42.json": "no stage of dvc.yaml writes it",
+        "mini-cogact-base-tabletop-ours-42-validation.json": "no stage of dvc.yaml writes it"}
+    note = report.ignored_note(evaluations.ignored)
+    assert all(f"`{name}`: no stage of dvc.yaml writes it" in note for name in evaluations.ignored), note
+    main = report_stage.build_tables(params, evaluations.runs)[0]
+    assert "`ours` goals, goal seed 42" in main.title
+    expected = {"mini-cogact": now["base"], "mini-cogact+GIFT (editor goals)": now["gift"]}
+    for setting in SETTINGS:
+        rows = {row[1]: row[2:] for row in main.rows if row[0] == report._abbrev(setting)}
+        missing = ["mini-cogact+fine-tune, no goal", "Δ mini-cogact: GIFT (editor goals) − fine-tune, no goal"]
+        assert set(rows) == {*expected, *missing, "Δ mini-cogact: GIFT (editor goals) − base"}, rows   # no GT row
+        assert all(rows[label] == ["n/a"] * 5 for label in missing), rows
+        for label, metrics in expected.items():   # every cell from its own run's episodes
+            episodes = [e for e in metrics["episodes"] if e["setting"] == setting]
+            for task, cell in zip(TASKS, rows[label]):
+                wins = sum(e["success"] for e in episodes if e["task"] == task)
+                assert cell == stats.wilson(wins, 8).percent(), (label, task)
+            assert _average(rows[label][-1]) == 100 * metrics["settings"][setting]["success_mean"]
+        assert _average(rows["Δ mini-cogact: GIFT (editor goals) − base"][-1]) == 50.0
+    report_stage.write_summary(params, evaluations.runs)
+    summary = json.loads((tmp_path / "metrics" / "summary" / "tabletop-mini-cogact.json").read_text())
+    assert summary == {"base": {"VM": 0.0, "VA": 0.0}, "gift": {"VM": 0.5, "VA": 0.5}, "baseline": {}}
+
+
+def test_a_run_on_other_seeds_is_left_out(tmp_path):
+    """Without the current stages' names to go by (a library caller), the seed range still decides."""
+    write_evaluation(tmp_path, "mini-cogact", "base", "gt", RATES["base"])
+    write_evaluation(tmp_path, "mini-cogact", "gift", "gt", RATES["gift"], seeds="validation", offset=200000)
+    write_evaluation(tmp_path, "mini-cogact", "baseline", "gt", RATES["baseline"], offset=OFFSET + 1)
+    evaluations = report.load_evaluations(tmp_path, seed_range=range(OFFSET, OFFSET + 24))
+    assert {key[1] for key in evaluations.runs} == {"base"}
+    assert evaluations.ignored == {
+        "mini-cogact-gift-tabletop-gt-42.json": "validation seeds, not evaluation",
+        "mini-cogact-baseline-tabletop-gt-42.json":
+            f"episode seeds {OFFSET + 1}..{OFFSET + 24} (24), not {OFFSET}..{OFFSET + 23} (24)"}
