@@ -2,6 +2,7 @@
 # live in tasks/<module>.py (see tasks/cli.py STAGES) over the library in gift_core/.
 # Per benchmark (params `benchmarks`): demos -> split -> frozen features -> base policies -> fine-tunes.
 # Shared: the goal editor (trained on every benchmark's triples) and the goal cache.
+# A stage's code deps: every project module its tasks/ module can import (tests/test_stage_deps.py checks).
 vars:
   - params.yaml
 
@@ -27,7 +28,7 @@ stages:
       cmd: python -m tasks.cli run-stage split --benchmark ${key}
       deps:
         - data/datasets/${key}
-        - gift_core/data/split.py
+        - gift_core/data
         - tasks/split.py
       params:
         - dataset.seed
@@ -43,6 +44,7 @@ stages:
       deps:
         - data/datasets/${key}
         - data/split/${key}
+        - gift_core/data
         - gift_core/encoders.py
         - gift_core/features.py
         - tasks/features.py
@@ -53,6 +55,7 @@ stages:
     cmd: python -m tasks.cli run-stage editor_pretrain
     deps:
       - data/split
+      - gift_core/data
       - gift_core/editor
       - tasks/editor.py
     params:
@@ -69,6 +72,7 @@ stages:
     deps:
       - data/split
       - models/editor/base
+      - gift_core/data
       - gift_core/editor
       - tasks/editor.py
     params:
@@ -83,6 +87,7 @@ stages:
     deps:
       - data/split
       - models/editor/base
+      - gift_core/data
       - gift_core/editor
       - tasks/editor.py
     params:
@@ -101,9 +106,18 @@ stages:
       deps:
         - models/editor/lora
         - models/editor/susie
+        - gift_core/data
         - gift_core/editor
+        - gift_core/encoders.py
+        - gift_core/evaluate.py
         - gift_core/goals.py
+        - gift_core/injection.py
+        - gift_core/policies
+        - gift_core/quality.py
         - gift_core/sim
+        - lerobot_policy_gift
+        - tasks/editor.py
+        - tasks/evaluate.py
         - tasks/goals.py
       params:
         - editor
@@ -125,9 +139,18 @@ stages:
       cmd: python -m tasks.cli run-stage goals --source ${goals.seed_source} --seed ${item}
       deps:
         - models/editor/lora
+        - gift_core/data
         - gift_core/editor
+        - gift_core/encoders.py
+        - gift_core/evaluate.py
         - gift_core/goals.py
+        - gift_core/injection.py
+        - gift_core/policies
+        - gift_core/quality.py
         - gift_core/sim
+        - lerobot_policy_gift
+        - tasks/editor.py
+        - tasks/evaluate.py
         - tasks/goals.py
       params:
         - editor
@@ -149,7 +172,18 @@ stages:
       - data/split/${ablations.benchmark}
       - models/editor/lora
       - models/editor/susie
+      - gift_core/data
+      - gift_core/editor
+      - gift_core/encoders.py
+      - gift_core/evaluate.py
+      - gift_core/goals.py
+      - gift_core/injection.py
+      - gift_core/policies
       - gift_core/quality.py
+      - gift_core/sim
+      - lerobot_policy_gift
+      - tasks/editor.py
+      - tasks/evaluate.py
       - tasks/goals.py
     params:
       - editor
@@ -167,9 +201,14 @@ stages:
       - data/datasets/${item.benchmark}   # lerobot backbones train on the images
       - data/features/${item.benchmark}
       - data/split/${item.benchmark}
+      - gift_core/data
+      - gift_core/encoders.py
+      - gift_core/features.py
+      - gift_core/injection.py
       - gift_core/policies
       - gift_core/train.py
       - lerobot_policy_gift
+      - tasks/features.py
       - tasks/policy.py
     params:
       - pretrain
@@ -193,10 +232,14 @@ stages:
       - data/datasets/${item.benchmark}
       - data/features/${item.benchmark}
       - data/split/${item.benchmark}
+      - gift_core/data
+      - gift_core/encoders.py
+      - gift_core/features.py
       - gift_core/injection.py
       - gift_core/policies
       - gift_core/train.py
       - lerobot_policy_gift
+      - tasks/features.py
       - tasks/policy.py
     params:
       - finetune
@@ -217,9 +260,14 @@ stages:
         - models/policies/${ablations.benchmark}/${ablations.backbone}-base
         - data/features/${ablations.benchmark}
         - data/split/${ablations.benchmark}
+        - gift_core/data
+        - gift_core/encoders.py
+        - gift_core/features.py
         - gift_core/injection.py
         - gift_core/policies
         - gift_core/train.py
+        - lerobot_policy_gift
+        - tasks/features.py
         - tasks/policy.py
       params:
         - finetune
@@ -242,8 +290,14 @@ stages:
     deps:
       - models/policies/${item.benchmark}/${item.backbone}-${item.policy}
       - goals/index/${evaluate.goal_source}-${goals.seed}.json
+      - gift_core/data
+      - gift_core/encoders.py
       - gift_core/evaluate.py
+      - gift_core/goals.py
+      - gift_core/injection.py
+      - gift_core/policies
       - gift_core/sim
+      - lerobot_policy_gift
       - tasks/evaluate.py
     params:
       - evaluate.settings
@@ -266,8 +320,14 @@ stages:
     deps:
       - models/policies/${item.benchmark}/${item.backbone}-gift
       - goals/index/${item.source}-${goals.seed}.json
+      - gift_core/data
+      - gift_core/encoders.py
       - gift_core/evaluate.py
+      - gift_core/goals.py
+      - gift_core/injection.py
+      - gift_core/policies
       - gift_core/sim
+      - lerobot_policy_gift
       - tasks/evaluate.py
     params:
       - evaluate.settings
@@ -289,7 +349,14 @@ stages:
       - data/datasets/${item.benchmark}
       - data/features/${item.benchmark}
       - data/split/${item.benchmark}
+      - gift_core/data
+      - gift_core/encoders.py
+      - gift_core/features.py
       - gift_core/goal_info.py
+      - gift_core/injection.py
+      - gift_core/policies
+      - gift_core/train.py
+      - lerobot_policy_gift
       - tasks/goal_info.py
     params:
       - seed
@@ -307,8 +374,14 @@ stages:
       deps:
         - models/policies/${ablations.benchmark}/${ablations.backbone}-${item}
         - goals/index/${evaluate.goal_source}-${goals.seed}.json
+        - gift_core/data
+        - gift_core/encoders.py
         - gift_core/evaluate.py
+        - gift_core/goals.py
+        - gift_core/injection.py
+        - gift_core/policies
         - gift_core/sim
+        - lerobot_policy_gift
         - tasks/evaluate.py
       params:
         - evaluate.trials_per_task
@@ -328,8 +401,14 @@ stages:
       deps:
         - models/policies/${ablations.benchmark}/${ablations.backbone}-gift
         - goals/index/${item}-${goals.seed}.json
+        - gift_core/data
+        - gift_core/encoders.py
         - gift_core/evaluate.py
+        - gift_core/goals.py
+        - gift_core/injection.py
+        - gift_core/policies
         - gift_core/sim
+        - lerobot_policy_gift
         - tasks/evaluate.py
       params:
         - evaluate.trials_per_task
@@ -350,8 +429,14 @@ stages:
       deps:
         - models/policies/${ablations.benchmark}/${ablations.backbone}-gift
         - goals/index/${goals.seed_source}-${item}.json
+        - gift_core/data
+        - gift_core/encoders.py
         - gift_core/evaluate.py
+        - gift_core/goals.py
+        - gift_core/injection.py
+        - gift_core/policies
         - gift_core/sim
+        - lerobot_policy_gift
         - tasks/evaluate.py
       params:
         - evaluate.trials_per_task
@@ -412,8 +497,15 @@ stages:
       - models/policies/${ablations.benchmark}/${ablations.backbone}-base
       - models/policies/${ablations.benchmark}/${ablations.backbone}-gift
       - goals/index/${evaluate.goal_source}-${goals.seed}.json
-      - gift_core/video.py
+      - gift_core/data
+      - gift_core/encoders.py
+      - gift_core/evaluate.py
+      - gift_core/goals.py
+      - gift_core/injection.py
+      - gift_core/policies
       - gift_core/sim
+      - gift_core/video.py
+      - lerobot_policy_gift
       - tasks/videos.py
     params:
       - videos
