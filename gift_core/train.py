@@ -212,6 +212,7 @@ def finetune(base_dir: str | Path, variant: VariantParams, episodes: list[Episod
 
     Goals are the ground truth: each frame's F_g is the features of its episode's last frame.
     """
+    torch.manual_seed(seed)   # the injector's init (cross-attention, FiLM: random); torch seeds CPU and CUDA alike
     policy = make_variant(load_policy(base_dir), variant)
     trainable = policy.freeze_for_finetune()
     data = FrameDataset(episodes, features, policy.config.chunk_size)
@@ -270,6 +271,7 @@ def finetune_lerobot(base_dir: str | Path, variant: VariantParams, dataset_root:
     if variant.injection != "zeroconv" or not variant.use_language:
         raise ValueError("lerobot backbones offer the zeroconv injection with language only; got "
                          f"injection={variant.injection!r}, use_language={variant.use_language}")
+    torch.manual_seed(seed)   # Proj_g and anything else convert_to_gift initialises (CPU and CUDA)
     policy = (convert_to_gift(base_dir, semantic_contrast=variant.semantic_contrast) if variant.goal
               else LeRobotVLA.from_pretrained(base_dir))
     trainable = policy.freeze_for_finetune()

@@ -2,6 +2,10 @@
 groups, and an interrupted run resumes to exactly the weights of an uninterrupted one."""
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -128,3 +132,33 @@ def test_a_fresh_gift_policy_of_a_bf16_base_acts_exactly_as_its_base(bf16_base_d
     actions = [policy.predict_chunk(**batch, generator=torch.Generator().manual_seed(1))
                for policy, batch in ((base, goal_free), (gift, inputs))]
     assert torch.equal(*actions)
+
+
+# One cross-attention fine-tune in a fresh process (torch's global generator starts at a random seed there).
+FINETUNE_IN_A_PROCESS = """
+import sys
+from gift_core.config import TrainParams, VariantParams
+from gift_core.features import encode_episodes
+from gift_core.train import finetune
+from policy_data import constructed_episodes
+
+episodes = constructed_episodes(n=4, length=12)
+finetune(sys.argv[1], VariantParams(injection="cross_attn"), episodes, encode_episodes(episodes),
+         TrainParams(epochs=1, batch_size=8, lr=1e-3), sys.argv[2], seed=5, progress=False)
+"""
+
+
+@pytest.mark.slow   # two processes that import torch and the encoders: about 20 s here
+def test_a_finetune_gives_the_same_weights_in_two_processes(base_dir, tmp_path):
+    """The cross-attention injector has a standard (random) init: unseeded, two runs gave in_proj_weight sums
+    of -8.17 and 0.016 (issue #23), so its ablation row was not reproducible."""
+    tests = Path(__file__).resolve().parent
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tests.parent), str(tests)])}
+    for run in ("first", "second"):
+        subprocess.run([sys.executable, "-c", FINETUNE_IN_A_PROCESS, str(base_dir), str(tmp_path / run)],
+                       env=env, check=True, timeout=300)
+    first, second = (load_file(tmp_path / run / "model.safetensors") for run in ("first", "second"))
+    injector = [name for name in first if name.startswith("injector.") and "in_proj_weight" in name]
+    assert injector, sorted(first)
+    assert first.keys() == second.keys()
+    assert [name for name in first if not torch.equal(first[name], second[name])] == []
