@@ -207,6 +207,8 @@ def run_child(conn: socket.socket, request: dict) -> None:
         del sys.modules[name]   # `tasks` (the zygote's package) is imported again, from today's files
     if "numpy" in sys.modules:   # its global RNG would repeat in every child (`random` reseeds itself at fork)
         sys.modules["numpy"].random.seed()
+    if "torch" in sys.modules:   # so would torch's: a fresh seed on every device, as a new process has
+        sys.modules["torch"].seed()
     importlib.invalidate_caches()
     threading.Thread(target=watch_client, args=(conn,), daemon=True).start()
     try:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import resource
 import signal
@@ -83,6 +84,51 @@ def test_a_different_import_time_environment_or_no_zygote_runs_in_process(zygote
         result = run(CLI + ["run-stage", "nosuch"], repo, env, check=False)
         assert result.returncode == 2 and "unknown stage 'nosuch'" in result.stderr
         assert (note in result.stderr) if note else ("zygote" not in result.stderr), result.stderr
+
+
+NUMBERS = """import torch
+from gift_core.encoders import FEATURE_SHAPE, TEXT_DIM
+from gift_core.policies import make_policy
+
+def numbers(params, **options):   # an unseeded draw, then a few seeded training steps of a GIFT policy
+    unseeded = torch.rand(4).tolist()
+    torch.manual_seed(params.seed)
+    policy = make_policy("mini-cogact", state_dim=8, dim=32, depth=1, heads=2).with_goal_injection(
+        True, "cross_attn", True)
+    g = torch.Generator().manual_seed(1)
+    batch = {"f_t": torch.rand(4, *FEATURE_SHAPE, generator=g), "f_g": torch.rand(4, *FEATURE_SHAPE, generator=g),
+             "text": torch.randn(4, TEXT_DIM, generator=g), "state": torch.randn(4, 8, generator=g),
+             "actions": torch.randn(4, policy.config.chunk_size, 7, generator=g)}
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(3):
+        loss = policy.compute_loss(batch, torch.Generator().manual_seed(2))
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    return {"losses": losses, "weights": sum(p.double().sum().item() for p in policy.parameters()),
+            "unseeded": unseeded}
+"""
+
+
+def stage_result(result: subprocess.CompletedProcess) -> dict:
+    assert result.returncode == 0, result.stderr[-3000:]
+    return json.loads(result.stdout[result.stdout.index("{"):])
+
+
+def test_a_numeric_stage_result_is_the_same_in_and_out_of_the_zygote(zygote):
+    """Seeded numbers are bit-identical to a process of its own; unseeded torch draws differ between two
+    forked stages, as between two processes (every child used to start from the zygote's one torch state)."""
+    repo = zygote["repo"]
+    register_stage(repo, "numbers", NUMBERS)
+    alone = stage_result(run(CLI + ["run-stage", "numbers"], repo, zygote["env"], check=False))
+    forked = [stage_result(cpu_seconds_of(CLI + ["run-stage", "numbers"], repo, zygote["zygote_env"])[0])
+              for _ in range(2)]
+    for result in forked:
+        assert (result["losses"], result["weights"]) == (alone["losses"], alone["weights"])
+    assert alone["losses"][-1] < alone["losses"][0]   # it trained
+    assert forked[0]["unseeded"] != forked[1]["unseeded"]
 
 
 PROBE = """import os, subprocess, time
