@@ -178,14 +178,32 @@ def test_lerobot_train_trains_gift_for_two_steps(base_dir, dataset_root, tmp_pat
 
 def test_goal_information_of_a_lerobot_gift_policy(gift_dir, dataset_root):
     """goal_info's lerobot path (the stage's body for smolvla): with ZeroConv at zero the goal cannot matter, so
-    the true, shuffled and no-information goals give equal errors; moved off zero, each goal gives its own."""
+    the true, shuffled and no-information goals give equal errors; moved off zero, each goal gives its own, and
+    the true goal's error is the one computed directly on the batches the policy trains on (LeRobotFrames: the
+    goal slot holds the episode's last frame), with the same noise."""
     from gift_core.goal_info import CONDITIONS, lerobot_goal_information
+    from gift_core.train import LeRobotFrames
 
-    fresh = lerobot_goal_information(LeRobotVLA.from_pretrained(gift_dir), dataset_root, [0, 1])
+    fresh = lerobot_goal_information(LeRobotVLA.from_pretrained(gift_dir), dataset_root, [0, 1], batch_size=512)
     assert fresh["true"] == fresh["shuffled"] == fresh["no_info"] and fresh["episodes"] == 2
-    moved = lerobot_goal_information(trained_looking(LeRobotVLA.from_pretrained(gift_dir)), dataset_root, [0, 1])
+    policy = trained_looking(LeRobotVLA.from_pretrained(gift_dir))
+    moved = lerobot_goal_information(policy, dataset_root, [0, 1], batch_size=512)   # one batch: one noise draw
     assert len({moved[c] for c in CONDITIONS}) == 3 and moved["shuffled_within_task"]   # two pick episodes
     assert moved["frames"] == fresh["frames"] > 2
+
+    frames = LeRobotFrames(dataset_root, [0, 1], policy)
+    batch = frames.batch(torch.arange(len(frames)), use_goals=True)
+    camera = policy.module.goal_camera
+    goals = batch[camera][:, -1]
+    assert not torch.equal(goals[0], goals[-1])   # two episodes, two goal images
+    noise = torch.randn(len(frames), policy.config.chunk_size, policy.config.max_action_dim,
+                        generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        predicted = policy.module.predict_action_chunk(batch, noise=noise)
+    valid = ~batch["action_is_pad"]
+    error = (predicted - batch["action"][..., :predicted.shape[-1]]).abs().mean(dim=-1)
+    direct = float(((error * valid).sum(dim=1) / valid.sum(dim=1)).mean())
+    assert moved["true"] == pytest.approx(direct, rel=1e-5)
 
 
 def test_a_base_can_start_from_a_local_checkpoint(base_dir, dataset_root, tmp_path):
