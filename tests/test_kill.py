@@ -1,5 +1,5 @@
 """kill -9: `dvc repro` of the smoke pipeline's editor-goal evaluation (dataset, editor, goals, pretrain, GIFT
-fine-tune, evaluation: every kind of write) SIGKILLed at several points (no handler runs) and run again each
+fine-tune, evaluation: every kind of write) SIGKILLed at each of its kill points (no handler runs) and run again each
 time ends with the metrics of an uninterrupted run (the `smoke` fixture) and no partial file anywhere."""
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def test_sigkill_at_several_points_then_repro_matches_an_uninterrupted_run(smoke
     summary = {"seconds": round(seconds, 1), "kills": report, "not_reached": [p[0] for p in remaining]}
     print(json.dumps(summary, indent=1))
     (tmp_path / "kill-report.json").write_text(json.dumps(summary, indent=1))
-    assert len(report) >= 3, report
+    assert not remaining, f"kill points never reached: {summary['not_reached']} (killed at: {report})"
     assert "Running stage" not in run(["dvc", "repro", TARGET], repo, env).stdout, final.stdout   # all done
     assert leftovers(repo) == [], leftovers(repo)
     metrics = stage_metrics(repo)
