@@ -1,11 +1,11 @@
 """Paper-layout tables and bar charts, built only from the metrics files the stages wrote.
 
 Evaluation metrics (metrics/evaluate/<backbone>-<policy>-<benchmark>-<source>-<seed>.json) hold backbone,
-policy, benchmark, source, seed, trials_per_task and, per setting: success {task: rate}, success_mean,
-episode_length {task: mean}, mean_episode_length, step_latency_ms, episode_seconds; and the per-episode
-records `episodes` [{task, setting, seed, success, length}], from which the intervals are computed
-(gift_core.stats: Wilson per task, paired bootstrap over seeds for averages and differences).
-"""
+policy, benchmark, source, seed, seeds (the seed range: evaluation), trials_per_task and, per setting:
+success {task: rate}, success_mean, episode_length {task: mean}, mean_episode_length, step_latency_ms,
+episode_seconds; and the per-episode records `episodes` [{task, setting, seed, success, length}], from
+which the intervals are computed (gift_core.stats: Wilson per task, paired bootstrap over seeds for averages
+and differences)."""
 
 from __future__ import annotations
 
@@ -89,8 +89,9 @@ def load_evaluations(metrics_dir: Path, produced: set[str] | None = None, seeds:
 def _left_out(name: str, m: dict, produced: set[str] | None, seeds: str, seed_range: range | None) -> str | None:
     if produced is not None and name not in produced:
         return "no stage of dvc.yaml writes it"
-    if m.get("seeds", "evaluation") != seeds:   # files from before the field existed are evaluation runs
-        return f"{m['seeds']} seeds, not {seeds}"
+    ran_on = m.get("seeds", "evaluation")   # files from before the field existed are evaluation runs
+    if ran_on != seeds:
+        return f"{ran_on} seeds, not {seeds}"
     found = sorted({int(e["seed"]) for e in m.get("episodes", [])})
     if seed_range is not None and found and found != list(seed_range):
         return (f"episode seeds {found[0]}..{found[-1]} ({len(found)}), not "
