@@ -15,22 +15,62 @@ from smoke_repo import run as _run
 pytestmark = pytest.mark.slow   # the `smoke` fixture (tests/conftest.py) runs the whole pipeline once per session
 
 
+def markdown_rows(text: str) -> list[list[str]]:
+    """The body rows of the first Markdown table in `text`, cells stripped."""
+    lines = [line for line in text.splitlines() if line.startswith("|")]
+    return [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
+
+
 def test_reports_come_from_stage_metrics(smoke):
-    tables = smoke["repo"] / "reports" / "tables"
-    main = (tables / "main_tabletop.md").read_text()
-    evaluation = json.loads((smoke["repo"] / "metrics" / "evaluate" / "mini-cogact-gift-tabletop-gt-42.json").read_text())
-    for task, rate in evaluation["settings"]["visual_matching"]["success"].items():
-        assert f"{100 * rate:.1f}" in main, task
+    """Every cell of the main table is the interval of its own run's episodes: base and the no-goal fine-tune
+    from the `gt` runs (evaluate.goal_source), GIFT from the gt and the editor's (`ours`) runs, the differences
+    paired by seed; the summary holds the same runs' means."""
+    from gift_core import stats
+
+    repo = smoke["repo"]
+    tables = repo / "reports" / "tables"
+    tasks = ["pick", "drawer"]
+
+    def episodes(policy: str, source: str) -> list[dict]:
+        path = repo / "metrics" / "evaluate" / f"mini-cogact-{policy}-tabletop-{source}-42.json"
+        return json.loads(path.read_text())["episodes"]
+
+    runs = {"mini-cogact": episodes("base", "gt"), "mini-cogact+GIFT (GT goals)": episodes("gift", "gt"),
+            "mini-cogact+GIFT (editor goals)": episodes("gift", "ours"),
+            "mini-cogact+fine-tune, no goal": episodes("baseline", "gt")}
+    series = {label.removeprefix("mini-cogact+") if "+" in label else "base": label for label in runs}
+    rows = markdown_rows((tables / "main_tabletop.md").read_text())
+    checked = set()
+    for setting, label, *cells in rows:
+        assert setting == "VM" and len(cells) == len(tasks) + 1, (setting, label, cells)
+        if label.startswith("Δ "):
+            gift, reference = label.removeprefix("Δ mini-cogact: ").split(" − ")
+            pair = [runs[series[gift]], runs[series[reference]]]
+            expected = [stats.difference_interval(stats.paired_outcomes(pair, "visual_matching", group), 0, 1)
+                        .percent(signed=True) for group in [[t] for t in tasks] + [tasks]]
+        else:
+            run = [e for e in runs[label] if e["setting"] == "visual_matching"]
+            expected = [stats.wilson(sum(e["success"] for e in run if e["task"] == t),
+                                     sum(e["task"] == t for e in run)).percent() for t in tasks]
+            expected.append(stats.average_intervals(stats.paired_outcomes([run], "visual_matching", tasks))[0]
+                            .percent())
+        assert cells == expected, (label, cells, expected)
+        checked.add(label)
+    assert set(runs) | {"Δ mini-cogact: GIFT (GT goals) − base"} <= checked, checked
+    summary = json.loads((repo / "metrics" / "summary" / "tabletop-mini-cogact.json").read_text())
+    for policy, label in (("base", "mini-cogact"), ("gift", "mini-cogact+GIFT (GT goals)"),
+                          ("baseline", "mini-cogact+fine-tune, no goal")):
+        run = json.loads((repo / "metrics" / "evaluate" / f"mini-cogact-{policy}-tabletop-gt-42.json").read_text())
+        assert summary[policy]["VM"] == round(run["settings"]["visual_matching"]["success_mean"], 4), policy
+    assert "Metrics files not read" not in (tables / "README.md").read_text()   # a fresh run leaves none
     for name in ("ablation_injection", "ablation_modality", "ablation_goal_quality", "seed_robustness", "overhead",
                  "edit_quality"):
         assert (tables / f"{name}.md").exists(), name
-    assert (smoke["repo"] / "reports" / "figures" / "main_tabletop.png").stat().st_size > 1000
-    assert list((smoke["repo"] / "reports" / "goal_grids").glob("*.png"))
-    summary = json.loads((smoke["repo"] / "metrics" / "summary" / "tabletop-mini-cogact.json").read_text())
-    assert summary["gift"]["VM"] == round(evaluation["settings"]["visual_matching"]["success_mean"], 4)
+    assert (repo / "reports" / "figures" / "main_tabletop.png").stat().st_size > 1000
+    assert list((repo / "reports" / "goal_grids").glob("*.png"))
     for plot in ("pretrain_tabletop.png", "finetune_tabletop.png"):
-        assert (smoke["repo"] / "reports" / "plots" / plot).stat().st_size > 1000, plot
-    assert len(list((smoke["repo"] / "reports" / "videos").glob("*.mp4"))) == 2   # pick and drawer, 1 seed
+        assert (repo / "reports" / "plots" / plot).stat().st_size > 1000, plot
+    assert len(list((repo / "reports" / "videos").glob("*.mp4"))) == 2   # pick and drawer, 1 seed
 
 
 def test_goals_fan_out_over_mapped_shards(smoke):
