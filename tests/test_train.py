@@ -2,14 +2,11 @@
 groups, and an interrupted run resumes to exactly the weights of an uninterrupted one."""
 
 import json
-<<<<<<< ours
-import shutil
-=======
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
->>>>>>> theirs
 
 import pytest
 import torch
@@ -140,7 +137,6 @@ def test_a_fresh_gift_policy_of_a_bf16_base_acts_exactly_as_its_base(bf16_base_d
     assert torch.equal(*actions)
 
 
-<<<<<<< ours
 def test_a_checkpoint_of_another_run_is_not_resumed(data, base_dir, tmp_path):
     """Killed, then rerun with another learning rate (or seed, data, base): the old checkpoint is dropped."""
     params = TrainParams(epochs=2, batch_size=8, lr=1e-3, checkpoint_every=100)
@@ -159,7 +155,8 @@ def test_auto_precision_is_resolved_on_this_machine_and_logged(data, tmp_path):
                       policy_fields={k: v for k, v in SMALL.items() if k != "state_dim"})
     assert result.precision == resolve_precision("auto") != "auto"
     assert json.loads((tmp_path / "train_log.json").read_text())["precision"] == result.precision
-=======
+
+
 # One cross-attention fine-tune in a fresh process (torch's global generator starts at a random seed there).
 FINETUNE_IN_A_PROCESS = """
 import sys
@@ -188,4 +185,3 @@ def test_a_finetune_gives_the_same_weights_in_two_processes(base_dir, tmp_path):
     assert injector, sorted(first)
     assert first.keys() == second.keys()
     assert [name for name in first if not torch.equal(first[name], second[name])] == []
->>>>>>> theirs
