@@ -114,12 +114,32 @@ def text_encoder() -> TextEncoder:
     return TextEncoder()
 
 
+# Forward passes of this many images or more give the same bits per image whatever their size (oneDNN's
+# convolutions take one kernel from a batch of 16 up; below it each size rounds its own way; measured on
+# this CPU), and on one core a batch of 16 took 4.1 ms per image, one of 32 5.3 (its activations miss the cache).
+SAME_BITS_BATCH = 16
+
+
+def forward_batches(count: int, batch_size: int) -> list[slice]:
+    """The forward passes of `count` images: batches of `batch_size` (the last one holds the remainder),
+    each of 2 * SAME_BITS_BATCH or more split into near-equal parts of SAME_BITS_BATCH or more, which give
+    the batch's own bits faster."""
+    passes = []
+    for begin in range(0, count, batch_size):
+        size = min(batch_size, count - begin)
+        parts = max(1, size // SAME_BITS_BATCH)
+        bounds = [begin + size * k // parts for k in range(parts + 1)]
+        passes += [slice(a, b) for a, b in zip(bounds, bounds[1:])]
+    return passes
+
+
 @torch.inference_mode()
 def encode_images(images: np.ndarray, batch_size: int = 64) -> torch.Tensor:
-    """Feature maps of uint8 images (N, H, W, 3), in batches: float32 (N, *FEATURE_SHAPE)."""
+    """Feature maps of uint8 images (N, H, W, 3), in batches of `batch_size` (`forward_batches`): float32
+    (N, *FEATURE_SHAPE)."""
     encoder = image_encoder()
-    chunks = [encoder(torch.from_numpy(np.ascontiguousarray(images[i:i + batch_size])))
-              for i in range(0, len(images), batch_size)]
+    chunks = [encoder(torch.from_numpy(np.ascontiguousarray(images[part])))
+              for part in forward_batches(len(images), batch_size)]
     return torch.cat(chunks) if chunks else torch.empty(0, *FEATURE_SHAPE)
 
 

@@ -18,6 +18,8 @@ gripper effort) with the same sign (+1 closes). The rotation dims are ignored.
 
 from __future__ import annotations
 
+import copy
+import functools
 import warnings
 
 import gymnasium as gym
@@ -52,6 +54,27 @@ WRIST_CAMERA = "gripperPOV"
 STATE_DIM = 8                        # hand xyz, gripper opening, zero padding
 MAX_EPISODE_STEPS = 150              # the experts need at most 92 (seeds 100000+, 4 tasks)
 
+_COMPILED: dict[tuple, mujoco.MjModel] = {}   # (XML path, width, height) -> the model as compiled, never stepped
+
+
+@functools.cache
+def _task_class(task: str) -> type:
+    """Meta-World's class for `task`, except that its model is compiled once per process and copied per env
+    (a compile took 0.21 s, a copy is a memcpy; the copy is the same model, so episodes are byte-identical)."""
+    base = ALL_V3_ENVIRONMENTS[task]
+
+    def _initialize_simulation(self):
+        key = (self.fullpath, self.width, self.height)
+        if key not in _COMPILED:
+            _COMPILED[key] = base._initialize_simulation(self)[0]
+        model = copy.copy(_COMPILED[key])
+        return model, mujoco.MjData(model)
+
+    # the same name: Meta-World reads its task name from the class
+    return type(base.__name__, (base,), {"_initialize_simulation": _initialize_simulation,
+                                         "__module__": base.__module__, "__qualname__": base.__qualname__})
+
+
 def _fast_look(renderer: mujoco.Renderer) -> None:
     renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
     renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False   # no visible change, faster
@@ -72,7 +95,7 @@ class MetaWorldEnv(gym.Env):
         self.instruction = TASKS[task][0]
         self.max_episode_steps = max_episode_steps
 
-        self._env = ALL_V3_ENVIRONMENTS[task](render_mode=None)
+        self._env = _task_class(task)(render_mode=None)
         if not 0 < image_size <= self._env.model.vis.global_.offwidth:
             raise ValueError(f"image_size {image_size} must be in 1..{self._env.model.vis.global_.offwidth}")
         if max_episode_steps > self._env.max_path_length:
