@@ -4,7 +4,7 @@ the same bytes (tests/test_sim_reference.py).
 
 Every case rolls the benchmark's expert from one seed, with `step(render=False)` on three steps of four and
 `step()` on the fourth (as a lockstep rollout renders only where the policy reads), and hashes (sha256) the
-frames, the states, the per-step success and the privileged state the expert and success read (tabletop: qpos;
+frames, the states, the rewards, the per-step success and the privileged state the expert and success read (tabletop: qpos;
 Meta-World: its 39-D observation). Regenerate (only where the physics changed on purpose, and say so):
 
     python tests/sim_reference.py
@@ -34,16 +34,17 @@ def fingerprint(benchmark: str, task: str, setting: str, seed: int = SEED, size:
     try:
         obs, _ = env.reset(seed=seed)
         expert = get_benchmark(benchmark).expert(env)
-        digests = {name: hashlib.sha256() for name in ("frames", "states", "privileged")}
+        digests = {name: hashlib.sha256() for name in ("frames", "states", "rewards", "privileged")}
         digests["frames"].update(obs["image"].tobytes())
         successes, done, step = [], False, 0
         while not done:
             render = step % 4 == 3
-            obs, _, terminated, truncated, info = env.step(expert(obs), render=render)
+            obs, reward, terminated, truncated, info = env.step(expert(obs), render=render)
             step += 1
             if render:
                 digests["frames"].update(obs["image"].tobytes())
             digests["states"].update(obs["state"].tobytes())
+            digests["rewards"].update(np.float64(reward).tobytes())   # Meta-World's reads its contact test
             privileged = env.data.qpos if benchmark == "tabletop" else env.raw_obs
             digests["privileged"].update(np.ascontiguousarray(privileged).tobytes())
             successes.append(bool(info["success"]))

@@ -2,9 +2,10 @@
 
 import numpy as np
 import pytest
+from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
 from gift_core.sim.base import EpisodeSpec
-from gift_core.sim.metaworld import MAX_EPISODE_STEPS, STATE_DIM, TASKS, MetaWorldEnv
+from gift_core.sim.metaworld import MAX_EPISODE_STEPS, STATE_DIM, TASKS, MetaWorldBenchmark, MetaWorldEnv
 from gift_core.sim.registry import get_benchmark, make_env
 from gift_core.sim.rollout import first_observation, run_expert
 
@@ -122,3 +123,19 @@ def test_experts_succeed_on_fixed_seeds():
     overall = np.mean([ok for oks in results.values() for ok in oks])
     assert overall >= 0.9, results
     assert all(any(oks) for oks in results.values()), results
+
+
+def test_contact_test_reads_the_arrays_as_meta_world_reads_its_contacts():
+    """touching_object (arrays at once) answers as Meta-World's own loop over contacts, through a grasp."""
+    env = MetaWorldEnv("pick-place-v3")
+    obs, _ = env.reset(seed=5)
+    expert = MetaWorldBenchmark().expert(env)
+    own = ALL_V3_ENVIRONMENTS["pick-place-v3"].touching_object
+    answers = []
+    for _ in range(60):
+        obs, *_ = env.step(expert(obs), render=False)
+        mw = env._env
+        for geom in (mw._get_id_main_object(), mw.model.geom("leftpad_geom").id):
+            answers.append(mw.touching_object(geom))
+            assert answers[-1] == own(mw, geom)
+    assert any(answers) and not all(answers)

@@ -59,8 +59,9 @@ _COMPILED: dict[tuple, mujoco.MjModel] = {}   # (XML path, width, height) -> the
 
 @functools.cache
 def _task_class(task: str) -> type:
-    """Meta-World's class for `task`, except that its model is compiled once per process and copied per env
-    (a compile took 0.21 s, a copy is a memcpy; the copy is the same model, so episodes are byte-identical)."""
+    """Meta-World's class for `task`, with the same episodes, faster: its model is compiled once per process
+    and copied per env (a compile took 0.21 s, a copy is a memcpy of the same model), and its contact test
+    reads MuJoCo's arrays."""
     base = ALL_V3_ENVIRONMENTS[task]
 
     def _initialize_simulation(self):
@@ -70,8 +71,18 @@ def _task_class(task: str) -> type:
         model = copy.copy(_COMPILED[key])
         return model, mujoco.MjData(model)
 
+    def touching_object(self, object_geom_id: int) -> bool:
+        """Meta-World's own test (both pads push on the object: positive summed contact force), read from
+        the contact arrays at once instead of one Python object per contact (0.24 ms -> 0.025 ms a call)."""
+        pairs, efc_address = self.data.contact.geom, self.data.contact.efc_address
+        on_object = (pairs == object_geom_id).any(1)
+        forces = [sum(self.data.efc_force[efc_address[on_object & (pairs == self.model.geom(pad).id).any(1)]])
+                  for pad in ("leftpad_geom", "rightpad_geom")]   # summed in contact order, as Meta-World does
+        return 0 < forces[0] and 0 < forces[1]
+
     # the same name: Meta-World reads its task name from the class
     return type(base.__name__, (base,), {"_initialize_simulation": _initialize_simulation,
+                                         "touching_object": touching_object,
                                          "__module__": base.__module__, "__qualname__": base.__qualname__})
 
 
