@@ -5,14 +5,17 @@
 while a stage's command runs (two `dvc repro` of independent stages overlap; only the dvc.lock updates take
 turns, `--wait-for-lock`), so on 2 cores two single-process stages (training, editors, datasets) run side by
 side instead of one after the other. One `dvc status` first skips the stages that are up to date and have no
-stage to rerun upstream, so a cached run starts no stage process. Each stage's output goes to
-logs/stages/STAGE.log as it runs.
+stage upstream whose outputs changed, so a cached run starts no stage process. Whether a stage changed its
+outputs is read from DVC's own record, its `outs` in dvc.lock before and after: a run and a restore from DVC's
+run-cache both change them, a rerun that writes the same bytes does not. Each stage's output goes to
+logs/stages/STAGE.log as it runs; the pipeline's Prefect log gets its tail, progress bars cut to a line per tenth.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
 import signal
 import subprocess
 import threading
@@ -29,7 +32,12 @@ LOG_DIR = Path("logs") / "stages"
 
 
 class StageFailed(RuntimeError):
-    pass
+    """A stage failed, or the pipeline was stopped; carries what had been done by then."""
+
+    def __init__(self, message: str, results: list[dict] = (), failed: list[str] = (), not_run: list[str] = (),
+                 stopped: bool = False) -> None:
+        super().__init__(message)
+        self.results, self.failed, self.not_run, self.stopped = list(results), list(failed), list(not_run), stopped
 
 
 class _Running:
@@ -74,18 +82,54 @@ def dvc_repro(stage: str, force: bool = False) -> dict:
     log = LOG_DIR / f"{stage}.log"
     log.parent.mkdir(parents=True, exist_ok=True)
     command = ["dvc", "--wait-for-lock", "repro", "--single-item", *(["--force"] if force else []), stage]
+    before = locked_outs(stage)
     started = time.perf_counter()
     with open(log, "w") as out:
         process = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
         with RUNNING.track(process):
             code = process.wait()
     seconds = time.perf_counter() - started
-    text = log.read_text(errors="replace")
+    text = readable_log(log.read_text(errors="replace"))
     if code:
         logger.error("dvc repro %s failed (%d), log %s:\n%s", stage, code, log, text[-3000:])
         raise StageFailed(f"dvc repro {stage} exited {code} (log: {log}):\n{text[-3000:]}")
     logger.info("dvc repro %s: %.1f s\n%s", stage, seconds, text[-800:])
-    return {"stage": stage, "seconds": seconds, "ran": "Running stage" in text, "log": str(log)}
+    # `ran` / `restored` are for the terminal; what decides for the dependents is `changed`, read from dvc.lock
+    return {"stage": stage, "seconds": seconds, "ran": "Running stage" in text,
+            "restored": "is cached - skipping run" in text, "changed": locked_outs(stage) != before,
+            "log": str(log)}
+
+
+def locked_outs(stage: str, lock: Path = Path("dvc.lock")):
+    """The outputs (paths and hashes) that dvc.lock records for `stage`; None if it records none, or if the file
+    cannot be read just now (another stage's `dvc repro` rewrites it in place). None then reads as a change,
+    which costs at most a `dvc repro` of a dependent that finds it up to date."""
+    import yaml
+
+    try:
+        entry = yaml.load(lock.read_text(), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))["stages"][stage]
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        return None
+    return entry.get("outs")
+
+
+def readable_log(text: str) -> str:
+    """A stage log as a log viewer should show it: a progress bar's carriage-return updates become a line per
+    tenth of the way and its last state, not one line per update."""
+    lines = []
+    for line in text.split("\n"):
+        updates = [update for update in line.split("\r") if update.strip()]
+        kept, tenth = [], None
+        for update in updates:
+            percent = re.search(r"(\d+)%\|", update)
+            step = int(percent.group(1)) // 10 if percent else None
+            if step is None or step != tenth:
+                kept.append(update)
+            tenth = step
+        if updates and kept[-1] is not updates[-1]:
+            kept.append(updates[-1])
+        lines.extend(kept or [""])
+    return "\n".join(lines)
 
 
 def stage_graph(targets: list[str] | None = None, root: str = ".") -> dict[str, set[str]]:
@@ -150,10 +194,11 @@ class StageScheduler:
                 self.downstream[upstream] += 1
         self.pending, self.running = dict(needs), {}
         self.results: list[dict] = []
-        self.reran: set[str] = set()   # the stages whose command ran (their dependents must ask DVC)
+        self.changed: set[str] = set()   # the stages whose outputs changed (their dependents must ask DVC)
         self.failed: list[str] = []
 
     def run(self) -> list[dict]:
+        # the bar counts the stages DVC runs (or checks); the up-to-date ones leave its total
         self.bar = tqdm(total=len(self.needs), desc="stages", unit="stage")
         previous = _forward_signals()
         try:
@@ -165,10 +210,12 @@ class StageScheduler:
         finally:
             self.bar.close()
             _restore_signals(previous)
-        if RUNNING.stopping.is_set():
-            raise StageFailed(f"stopped: {sorted(self.failed)} were running; not run: {sorted(self.pending)}")
-        if self.failed or self.pending:
-            raise StageFailed(f"stage(s) failed: {self.failed}; not run: {sorted(self.pending)}")
+        stopped = RUNNING.stopping.is_set()
+        if stopped or self.failed or self.pending:
+            what = (f"stopped: {sorted(self.failed)} were running" if stopped
+                    else f"stage(s) failed: {self.failed}")
+            raise StageFailed(f"{what}; not run: {sorted(self.pending)}", self.results, self.failed,
+                              sorted(self.pending), stopped)
         return self.results
 
     def start_ready(self) -> None:
@@ -181,10 +228,12 @@ class StageScheduler:
             ready = sorted((s for s, deps in self.pending.items() if not deps & blocked),
                            key=lambda s: (-self.downstream[s], s))
             for stage in ready:
-                if stage not in self.stale and not self.needs[stage] & self.reran:
-                    del self.pending[stage]   # up to date, and nothing upstream of it reran
-                    self.results.append({"stage": stage, "seconds": 0.0, "ran": False, "log": None})
-                    self.bar.update()
+                if stage not in self.stale and not self.needs[stage] & self.changed:
+                    del self.pending[stage]   # up to date, and nothing upstream of it changed its outputs
+                    self.results.append({"stage": stage, "seconds": 0.0, "ran": False, "restored": False,
+                                         "changed": False, "log": None})
+                    self.bar.total -= 1
+                    self.show_counts()
                     skipped = True
                 elif len(self.running) < self.jobs:
                     del self.pending[stage]
@@ -201,9 +250,38 @@ class StageScheduler:
             self.bar.write(f"FAILED {stage}: {error}")
             return
         self.results.append(result)
+        self.show_counts()
+        if result["changed"]:
+            self.changed.add(stage)
         if result["ran"]:
-            self.reran.add(stage)
             self.bar.write(f"Running stage '{stage}': done in {result['seconds']:.0f} s (log: {result['log']})")
+        elif result["restored"]:
+            self.bar.write(f"Restored stage '{stage}' from DVC's run-cache (log: {result['log']})")
+
+    def show_counts(self) -> None:
+        counts = outcome_counts(self.results)
+        self.bar.set_postfix_str(", ".join(f"{n} {what}" for what, n in counts.items() if n), refresh=True)
+
+
+def outcome_counts(results: list[dict]) -> dict[str, int]:
+    """How many stages ran, were restored from DVC's run-cache, or were up to date (checked by DVC or skipped)."""
+    ran = sum(r["ran"] for r in results)
+    restored = sum(r["restored"] for r in results)
+    return {"ran": ran, "restored": restored, "up to date": len(results) - ran - restored}
+
+
+def summary(results: list[dict], failed: list[str] = (), not_run: list[str] = ()) -> str:
+    """One line for the end of a pipeline run: what ran, what was restored or up to date, what failed, and where
+    the logs are."""
+    counts = outcome_counts(results)
+    ran = [r["stage"] for r in results if r["ran"]]
+    parts = [f"ran {counts['ran']}" + (f" ({', '.join(ran[:6])}{', ...' if len(ran) > 6 else ''})" if ran else ""),
+             f"restored {counts['restored']} from DVC's run-cache", f"{counts['up to date']} up to date"]
+    if failed:
+        parts.append(f"failed {len(failed)} ({', '.join(failed)})")
+    if not_run:
+        parts.append(f"not run {len(not_run)}")
+    return f"stages: {'; '.join(parts)}. Logs: {LOG_DIR}/<stage>.log"
 
 
 def _ancestors(stage: str, needs: dict[str, set[str]]) -> set[str]:

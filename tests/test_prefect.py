@@ -158,6 +158,31 @@ def test_independent_stages_run_side_by_side_and_a_dependent_waits(api_url, tmp_
     assert a1 <= b0 or b1 <= a0, "jobs=1 ran two stages at once"
 
 
+COPY = "python -c \"import sys; open(sys.argv[2],'w').write(open(sys.argv[1]).read() + '+')\" {dep} {out}"
+
+
+def test_a_stage_restored_from_the_run_cache_reaches_its_dependents(api_url, tmp_path, monkeypatch):
+    """Run, change a param, run, revert it, run: the reverted stage comes back from DVC's run-cache (its
+    command does not run), and the stages downstream of it must follow it, so `dvc status` ends clean."""
+    repo = dvc_repo(tmp_path / "repo", {
+        "a": {"cmd": "python -c \"import yaml; open('a.txt','w').write(str(yaml.safe_load(open('params.yaml'))['x']))\"",
+              "params": ["x"], "outs": ["a.txt"]},
+        "b": {"cmd": COPY.format(dep="a.txt", out="b.txt"), "deps": ["a.txt"], "outs": ["b.txt"]},
+        "c": {"cmd": COPY.format(dep="b.txt", out="c.txt"), "deps": ["b.txt"], "outs": ["c.txt"]},
+        "d": {"cmd": STAMP.format(sleep=0, out="d.txt"), "outs": ["d.txt"]}})   # unrelated: never rerun
+    monkeypatch.chdir(repo)
+    runs = []
+    for x in (1, 2, 1):
+        (repo / "params.yaml").write_text(f"x: {x}\n")
+        runs.append({r["stage"]: r for r in repro_flow(jobs=2)})
+        assert (repo / "c.txt").read_text() == f"{x}++"
+        assert subprocess.run(["dvc", "status", "-q"], cwd=repo).returncode == 0, \
+            subprocess.run(["dvc", "status"], cwd=repo, capture_output=True, text=True).stdout
+    restored = runs[-1]   # after the revert
+    assert all(restored[s]["restored"] and restored[s]["changed"] and not restored[s]["ran"] for s in "abc"), restored
+    assert not restored["d"]["changed"] and not restored["d"]["ran"]
+
+
 def test_a_failed_stage_stops_what_depends_on_it(api_url, tmp_path, monkeypatch):
     from flows.dvc_tasks import StageFailed
 
