@@ -27,6 +27,7 @@ from prefect.futures import as_completed
 from tqdm.auto import tqdm
 
 from gift_core.config import Params
+from tasks.lifetime import terminated_with_parent
 
 LOG_DIR = Path("logs") / "stages"
 
@@ -85,7 +86,8 @@ def dvc_repro(stage: str, force: bool = False) -> dict:
     before = locked_outs(stage)
     started = time.perf_counter()
     with open(log, "w") as out:
-        process = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+        process = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
+                                   **terminated_with_parent())   # a killed pipeline leaves no `dvc repro`
         with RUNNING.track(process):
             code = process.wait()
     seconds = time.perf_counter() - started

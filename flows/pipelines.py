@@ -1,36 +1,91 @@
-"""The flows users run: the whole matrix, one ablation family, or the editing-seed robustness table."""
+"""The flows users run: the stages of dvc.yaml (all, or some targets and what they need), one ablation family, or
+the editing-seed robustness table. `gift pipeline` runs gift_pipeline; `make serve` serves all three.
+
+Each is one Prefect flow run and one MLflow parent run of the same name (the flow, its targets or "all", the
+profile, the start time), with the targets, jobs and profile as params and tags; the stages run in a zygote (tasks/zygote.py). When
+it ends, for whatever reason, the stage flow runs it leaves unfinished are set Crashed, and its last line says
+what ran, what was skipped and where the logs are.
+"""
 
 from __future__ import annotations
 
+import sys
+from datetime import datetime
+from typing import Callable
+
 from prefect import flow
 
-from flows.dvc_tasks import ablation_targets, repro
+from flows.dvc_tasks import StageFailed, ablation_targets, default_jobs, repro, summary
 from gift_core.config import load_params
-from tasks.stage_flows import exported_flow_run
+from tasks.stage_flows import end_unfinished_children, exported_flow_run
 from tasks.tracking import pipeline_run
+from tasks.zygote import zygote_server
 
 
-def _run(targets: list[str], profile: str | None, run_name: str) -> list[dict]:
+def run_name(what: str, profile: str, started: datetime | None = None) -> str:
+    """e.g. `pipeline all embedded 12-17 23:05`, `pipeline split@tabletop smoke ...`, `ablation injection paper ...`."""
+    return f"{what} {profile} {(started or datetime.now()):%m-%d %H:%M}"
+
+
+def targets_label(targets: list[str] | None) -> str:
+    return "all" if not targets else targets[0] if len(targets) == 1 else f"{targets[0]} +{len(targets) - 1}"
+
+
+def _flow_run_name(what: Callable[[dict], str]) -> Callable[[], str]:
+    """A flow_run_name for Prefect, from the flow run's own parameters (a deployment run's too)."""
+    def name() -> str:
+        from prefect.runtime import flow_run
+
+        parameters = flow_run.parameters
+        return run_name(what(parameters), load_params(profile=parameters.get("profile")).profile)
+    return name
+
+
+def run_stages(targets: list[str] | None, profile: str | None, jobs: int | None = None,
+               force: bool = False) -> list[dict]:
+    """Inside one of the flows below: bring `targets` (None: every stage) up to date (flows/dvc_tasks.py)."""
+    from prefect.runtime import flow_run
+
     params = load_params(profile=profile)
-    with pipeline_run(params, run_name), exported_flow_run():   # stage flow runs nest under this one
-        return repro(targets)   # their stages, several at once (flows/dvc_tasks.py)
+    settings = {"targets": targets or "all", "jobs": jobs or default_jobs(), "force": force}
+    try:
+        with pipeline_run(params, flow_run.name, settings), exported_flow_run() as flow_run_id, zygote_server():
+            try:   # the zygote sees the environment the stages get
+                results = repro(targets, jobs, force)
+            finally:
+                end_unfinished_children(flow_run_id, "the pipeline ended before this stage did")
+    except StageFailed as failure:
+        _tell(summary(failure.results, failure.failed, failure.not_run))
+        raise
+    _tell(summary(results))
+    return results
 
 
-@flow(name="gift-pipeline", log_prints=True)
-def gift_pipeline(profile: str | None = None) -> list[dict]:
-    """Everything in dvc.yaml, ending with the report."""
-    return _run(["report"], profile, "gift-pipeline")
+def _tell(line: str) -> None:
+    """To the terminal (a flow's print goes to its Prefect log only) and to the Prefect log."""
+    from prefect import get_run_logger
+
+    sys.stdout.write(line + "\n")
+    sys.stdout.flush()
+    get_run_logger().info(line)
 
 
-@flow(name="gift-ablation", log_prints=True)
+@flow(name="gift-pipeline", flow_run_name=_flow_run_name(lambda p: f"pipeline {targets_label(p.get('targets'))}"),
+      log_prints=True)
+def gift_pipeline(profile: str | None = None, targets: list[str] | None = None, jobs: int | None = None,
+                  force: bool = False) -> list[dict]:
+    """The stages of `targets` and what they need; with none, every stage in dvc.yaml (the report, the loss
+    plots and the videos included)."""
+    return run_stages(targets or None, profile, jobs, force)
+
+
+@flow(name="gift-ablation", flow_run_name=_flow_run_name(lambda p: f"ablation {p['family']}"), log_prints=True)
 def gift_ablation(family: str = "injection", profile: str | None = None) -> list[dict]:
     """One ablation table (injection | modality | goal_quality | seeds), then the report."""
-    params = load_params(profile=profile)
-    return _run(ablation_targets(params, family) + ["report"], profile, f"gift-ablation-{family}")
+    return run_stages(ablation_targets(load_params(profile=profile), family) + ["report"], profile)
 
 
-@flow(name="gift-seeds", log_prints=True)
+@flow(name="gift-seeds", flow_run_name=_flow_run_name(lambda p: "seeds"), log_prints=True)
 def gift_seeds(profile: str | None = None) -> list[dict]:
     """The editing-seed robustness table (goals at every seed, the GIFT policy on each), then the report."""
-    params = load_params(profile=profile)
-    return _run(ablation_targets(params, "seeds") + ["report"], profile, "gift-seeds")
+    return run_stages(ablation_targets(load_params(profile=profile), "seeds") + ["report"], profile)

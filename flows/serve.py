@@ -23,12 +23,18 @@ ABLATIONS = ("injection", "modality", "goal_quality")
 
 
 def deployments(profile: str | None = None) -> list:
+    """Their runs are named as `gift pipeline` names its runs (flows/pipelines.py: the flow, the ablation or the
+    targets, the profile, the start time) and tagged like the stage runs (deployment:, ablation:, profile:)."""
     shared = {"profile": profile}
+    profile_tag = [f"profile:{profile}"] if profile else []
     return [
-        gift_pipeline.to_deployment(name="embedded", parameters=shared),
-        *[gift_ablation.to_deployment(name=family.replace("_", "-"), parameters={"family": family, **shared})
+        gift_pipeline.to_deployment(name="embedded", parameters=shared, tags=["deployment:embedded", *profile_tag]),
+        *[gift_ablation.to_deployment(name=family.replace("_", "-"), parameters={"family": family, **shared},
+                                      tags=[f"deployment:{family.replace('_', '-')}", f"ablation:{family}",
+                                            *profile_tag])
           for family in ABLATIONS],
-        gift_seeds.to_deployment(name="seeds", parameters=shared),
+        gift_seeds.to_deployment(name="seeds", parameters=shared, tags=["deployment:seeds", "ablation:seeds",
+                                                                        *profile_tag]),
     ]
 
 

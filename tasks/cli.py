@@ -185,36 +185,21 @@ def pipeline(
     force: bool = typer.Option(False, help="rerun every stage (dvc repro --force)"),
     jobs: Optional[int] = typer.Option(None, help="stages at once (default: $GIFT_PIPELINE_JOBS, else one per core)"),
 ):
-    """The DVC stages of `targets` (default: all), up to `jobs` at once, inside one MLflow parent run (every
-    stage run nests under it) and one Prefect server."""
+    """The DVC stages of `targets` (default: all), up to `jobs` at once: the flow gift-pipeline
+    (flows/pipelines.py) on one local Prefect server, inside one MLflow parent run (every stage run nests under
+    it). SIGTERM / Ctrl-C stop every running stage; the parent run then ends KILLED."""
+    from flows.dvc_tasks import StageFailed
+    from flows.pipelines import gift_pipeline
     from tasks.prefect_server import local_server
-    from tasks.tracking import pipeline_run
 
-    params = _load(None, profile)
-    with local_server(), pipeline_run(params, f"pipeline-{params.profile}"):
-        code = pipeline_flow(targets or None, force, jobs, params.profile)
-    raise typer.Exit(code)
-
-
-def pipeline_flow(targets: list[str] | None, force: bool, jobs: int | None, profile: str) -> int:
-    """The stages inside the flow run `gift-pipeline`, which every stage's flow run nests under; 0 or 1."""
-    from prefect import flow
-
-    from flows.dvc_tasks import StageFailed, repro
-    from tasks.stage_flows import exported_flow_run
-    from tasks.zygote import zygote_server
-
-    @flow(name="gift-pipeline", flow_run_name=f"make pipeline ({profile})", log_prints=True)
-    def gift_pipeline() -> list[dict]:
-        with exported_flow_run(), zygote_server():   # the zygote sees the environment the stages get
-            return repro(targets, jobs, force)
-
-    try:
-        gift_pipeline()
-    except StageFailed as failure:   # the flow run is Failed; the stage logs hold the details
-        typer.secho(str(failure).splitlines()[0], fg="red", err=True)
-        return 1
-    return 0
+    _load(None, profile)   # a bad params.yaml or profile fails here, with its message
+    _exit_on_sigterm()   # the scheduler forwards SIGTERM to the stages while they run; before and after, exit cleanly
+    with local_server():
+        try:
+            gift_pipeline(profile=profile, targets=targets or None, jobs=jobs, force=force)
+        except StageFailed as failure:   # the flow run is Failed; the stage logs hold the details
+            typer.secho(str(failure).splitlines()[0], fg="red", err=True)
+            raise typer.Exit(1)
 
 
 def stage_children(client, experiment_id: str, run_id: str) -> list:

@@ -14,6 +14,8 @@ import time
 import urllib.request
 from contextlib import contextmanager
 
+from tasks.lifetime import terminated_with_parent
+
 
 def free_port() -> int:
     with socket.socket() as sock:
@@ -37,8 +39,10 @@ def wait_for_server(api_url: str, timeout: float = 120.0, process: subprocess.Po
 
 def start_server(port: int, log_path: str | None = None) -> subprocess.Popen:
     log = open(log_path, "ab") if log_path else subprocess.DEVNULL
+    """`prefect server start` on 127.0.0.1:port; it gets SIGTERM when the calling thread's process dies (even by
+    SIGKILL), and takes about 12 s to stop."""
     return subprocess.Popen([sys.executable, "-m", "prefect", "server", "start", "--host", "127.0.0.1",
-                             "--port", str(port)], stdout=log, stderr=subprocess.STDOUT)
+                             "--port", str(port)], stdout=log, stderr=subprocess.STDOUT, **terminated_with_parent())
 
 
 def drain_workers(timeout: float = 15.0) -> None:

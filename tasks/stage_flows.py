@@ -10,6 +10,11 @@ Without a Prefect API (a plain `dvc repro`) a stage runs as a plain function: no
 from __future__ import annotations
 
 import os
+import signal
+import sys
+import threading
+import time
+import urllib.request
 import uuid
 from contextlib import contextmanager
 from typing import Callable
@@ -68,5 +73,67 @@ def run_stage_flow(stage: str, options: dict, body: Callable[[], object]):
         flow_run = client.create_flow_run(stage_flow, name=name, parameters={"options": options}, tags=labels,
                                           parent_task_run_id=tracking_task.id if tracking_task else None,
                                           state=Pending())
+    watch_server(name)
     with tags(*labels):   # the stage's own flows (rollout and goal shards) carry the same tags
         return run_flow(stage_flow, flow_run=flow_run, parameters={"options": options})
+
+
+SERVER_CHECK_SECONDS, SERVER_MISSES = 5.0, 3
+
+
+def watch_server(stage: str, every: float = SERVER_CHECK_SECONDS, misses: int = SERVER_MISSES) -> threading.Thread:
+    """A stage whose Prefect server stops answering fails within about every * (misses + 1) + 10 seconds,
+    naming the server, instead of retrying each call for a minute and hanging in its exit handlers."""
+    from prefect.settings import get_current_settings
+
+    api_url = get_current_settings().api.url
+
+    def watch() -> None:
+        missed = 0
+        while missed < misses:
+            time.sleep(every)
+            try:
+                with urllib.request.urlopen(f"{api_url}/health", timeout=every):
+                    missed = 0
+            except OSError:
+                missed += 1
+        print(f"stage {stage}: the Prefect server at {api_url} stopped answering ({misses} health checks "
+              f"{every:.0f} s apart); stopping the stage", file=sys.stderr, flush=True)
+        deadline = threading.Timer(10.0, _kill_stage)   # its exit handlers get 10 s (they retry the server)
+        deadline.daemon = True
+        deadline.start()
+        os.kill(os.getpid(), signal.SIGTERM)   # tasks.cli: SystemExit, the exit handlers stop the workers
+
+    thread = threading.Thread(target=watch, name="prefect-server-watch", daemon=True)
+    thread.start()
+    return thread
+
+
+def _kill_stage() -> None:
+    """SIGKILL this stage and its worker processes."""
+    import psutil
+
+    for child in psutil.Process().children(recursive=True):
+        child.kill()
+    os._exit(1)
+
+
+def end_unfinished_children(flow_run_id: str, why: str) -> list[str]:
+    """Set Crashed every flow run under `flow_run_id` (the stages' and theirs) that is not in a final state: a
+    stage process killed, or stopped before it could tell the server, would read RUNNING for ever. Returns
+    their names."""
+    from prefect import get_client
+    from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterParentFlowRunId
+    from prefect.states import Crashed
+
+    ended, parents = [], [uuid.UUID(str(flow_run_id))]
+    with get_client(sync_client=True) as client:
+        while parents:
+            children = client.read_flow_runs(flow_run_filter=FlowRunFilter(
+                parent_flow_run_id=FlowRunFilterParentFlowRunId(any_=parents)))
+            for child in children:
+                if child.state is None or not child.state.is_final():
+                    client.set_flow_run_state(child.id, Crashed(message=why), force=True)
+                    ended.append(child.name)
+            parents = [child.id for child in children]
+    return ended

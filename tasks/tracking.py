@@ -109,20 +109,35 @@ def stage_run(params: Params, stage: str, run_name: str, tags: dict | None = Non
 
 
 @contextmanager
-def pipeline_run(params: Params, name: str):
-    """The parent run of one pipeline invocation; stage processes find it through the environment."""
+def pipeline_run(params: Params, name: str, settings: dict | None = None):
+    """The parent run of one pipeline invocation; stage processes find it through the environment. `settings`
+    (targets, jobs, ...) become params and tags. It ends FINISHED, FAILED on an error, KILLED when stopped (an
+    error with `stopped` set, Ctrl-C, SIGTERM's SystemExit), with the failed stages (an error's `failed`) in
+    the tag `failed_stages`."""
     configure(params)
-    tags = {"stage": "pipeline", "git_commit": git_commit(), "params_hash": params.hash(), "profile": params.profile}
-    with mlflow.start_run(run_name=name, tags=tags) as run:
-        previous = os.environ.get(PARENT_ENV)
-        os.environ[PARENT_ENV] = run.info.run_id
-        try:
-            yield run
-        finally:
-            if previous is None:
-                os.environ.pop(PARENT_ENV, None)
-            else:
-                os.environ[PARENT_ENV] = previous
+    settings = {key: json.dumps(value) if isinstance(value, list) else str(value)
+                for key, value in (settings or {}).items()}
+    tags = {"stage": "pipeline", "git_commit": git_commit(), "params_hash": params.hash(), "profile": params.profile,
+            **settings}
+    run = mlflow.start_run(run_name=name, tags=tags)
+    mlflow.log_params({"profile": params.profile, **settings})
+    previous = os.environ.get(PARENT_ENV)
+    os.environ[PARENT_ENV] = run.info.run_id
+    status = "FINISHED"
+    try:
+        yield run
+    except BaseException as error:
+        if not (isinstance(error, SystemExit) and error.code in (0, None)):
+            stopped = getattr(error, "stopped", False) or isinstance(error, (KeyboardInterrupt, SystemExit))
+            status = "KILLED" if stopped else "FAILED"
+            mlflow.set_tag("failed_stages", ", ".join(getattr(error, "failed", [])) or "none")
+        raise
+    finally:
+        if previous is None:
+            os.environ.pop(PARENT_ENV, None)
+        else:
+            os.environ[PARENT_ENV] = previous
+        mlflow.end_run(status)
 
 
 def write_metrics(path: Path, metrics: dict, log: bool = True) -> None:

@@ -25,6 +25,7 @@ import traceback
 from contextlib import contextmanager
 
 ENV_VAR = "GIFT_ZYGOTE"
+STOP_GRACE_SECONDS = 20   # a stopped stage's exit handlers get this long, then its group gets SIGKILL
 PROJECT = ("gift_core", "tasks", "flows", "lerobot_policy_gift")
 # what the stages import at module level (and `gift info`), measured: about 10 s of CPU per process
 PRELOAD = ("numpy", "torch", "torchvision.models", "safetensors.torch", "PIL.Image", "mujoco", "gymnasium",
@@ -53,16 +54,28 @@ def differences(ours: dict, theirs: dict) -> list[str]:
 
 def run_in_zygote() -> None:
     """Run this process's command in the zygote and exit with its status; return if there is none to use."""
+    from tasks.lifetime import die_with_parent
+
+    if "run-stage" in sys.argv:
+        die_with_parent(signal.SIGTERM)   # dvc gone (its pipeline killed): stop as if dvc had been stopped
     path = os.environ.get(ENV_VAR)
     if not path:
         return
     conn = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)   # message boundaries, fds, EOF on death
 
-    def forward(signum, frame):   # to the child's process group (the stage and its workers), as dvc meant
+    def send(signum: int) -> None:
         try:
             conn.send(f"signal {signum}".encode())
         except OSError:
             pass
+
+    def forward(signum, frame):   # to the child's process group (the stage and its workers), as dvc meant
+        send(signum)
+        if not escalation.is_alive():   # a stage that its exit handlers hang (a Prefect server gone) gets SIGKILL
+            escalation.start()
+
+    escalation = threading.Timer(STOP_GRACE_SECONDS, send, args=(signal.SIGKILL,))
+    escalation.daemon = True
 
     request = {"argv": sys.argv, "cwd": os.getcwd(), "env": dict(os.environ), "path": sys.path,
                "fingerprint": fingerprint(os.environ)}
@@ -243,8 +256,14 @@ def exit_now(code: int) -> None:
 
 def watch_client(conn: socket.socket) -> None:
     """Forwarded signals go to our whole group; the client's connection closing means it was killed (kill -9
-    of dvc's group): then the stage and its workers die at once, so nothing writes after DVC is gone."""
+    of dvc's group), and the zygote gone means the pipeline is: then the stage and its workers die at once, so
+    nothing writes after DVC is gone."""
+    zygote = os.getppid()
     while True:
+        if not select.select([conn], [], [], 1.0)[0]:
+            if os.getppid() != zygote:
+                os.killpg(0, signal.SIGKILL)
+            continue
         message = conn.recv(64).decode()
         os.killpg(0, int(message.split()[1]) if message else signal.SIGKILL)
 

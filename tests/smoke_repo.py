@@ -30,6 +30,15 @@ def copy_checkout(dest: Path) -> None:
             shutil.copy2(source, dest / name)
 
 
+def register_stage(repo: Path, name: str, body: str) -> None:
+    """A stage module tasks/<name>.py in the copy, listed in its tasks/cli.py STAGES (as a real stage is)."""
+    (repo / "tasks" / f"{name}.py").write_text(body)
+    cli = repo / "tasks" / "cli.py"
+    entry = f'    "{name}": "tasks.{name}:{name}",\n'
+    if entry not in cli.read_text():
+        cli.write_text(cli.read_text().replace('STAGES = {\n', 'STAGES = {\n' + entry))
+
+
 def make_smoke_repo(repo: Path) -> dict:
     """Copy the checkout to repo, `use-profile smoke`, commit; returns the environment to run it in."""
     repo.mkdir(parents=True)

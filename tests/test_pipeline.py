@@ -94,7 +94,7 @@ def test_prefect_flow_runs_nest_under_the_pipeline(smoke):
 
     with temporary_settings({PREFECT_API_URL: smoke["server_env"]["PREFECT_API_URL"]}), \
             get_client(sync_client=True) as client:
-        named = FlowRunFilter(name=FlowRunFilterName(any_=["make pipeline (smoke)"]))
+        named = FlowRunFilter(name=FlowRunFilterName(like_="pipeline all smoke"))
         parents = client.read_flow_runs(flow_run_filter=named)
         assert len(parents) == 1 and parents[0].state.is_completed()
         children = client.read_flow_runs(flow_run_filter=FlowRunFilter(

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -18,7 +19,7 @@ from prefect.settings import PREFECT_API_URL, temporary_settings
 
 from tasks.prefect_server import drain_workers, free_port, start_server, wait_for_server
 from tasks.stage_flows import exported_flow_run
-from smoke_repo import copy_checkout
+from smoke_repo import copy_checkout, register_stage
 
 ROOT = Path(__file__).resolve().parent.parent
 # one server start, a served deployment and a stage process (torch imports): 50-85 s on 2 busy cores
@@ -227,3 +228,144 @@ def test_sigterm_to_the_pipeline_stops_every_running_stage(api_url, tmp_path):
     finally:
         if pipeline.poll() is None:
             pipeline.kill()
+
+
+# ---- `gift pipeline` as a user runs it: its MLflow parent run and Prefect flow run tell how it ended ----
+
+def pipeline_env(api_url: str | None, repo: Path, code: Path | None = None, **extra: str) -> dict:
+    """`gift pipeline`'s environment in `repo`, running the project at `code` (default: the repo itself)."""
+    env = {**stage_env(api_url or ""), "PYTHONPATH": str(code or repo), "PREFECT_HOME": str(repo / ".prefect"),
+           "GIFT_PIPELINE_JOBS": "2", **extra}
+    if not api_url:
+        env.pop("PREFECT_API_URL")
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}"
+    return env
+
+
+def parent_runs(repo: Path) -> list:
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{repo}/mlflow/mlflow.db")
+    experiment = client.get_experiment_by_name("gift")
+    return client.search_runs([experiment.experiment_id], "tags.stage = 'pipeline'")
+
+
+def pipeline_flow_run(name: str):
+    from prefect.client.schemas.filters import FlowRunFilterName
+
+    with get_client(sync_client=True) as client:
+        [run] = client.read_flow_runs(flow_run_filter=FlowRunFilter(name=FlowRunFilterName(any_=[name])))
+        children = client.read_flow_runs(flow_run_filter=FlowRunFilter(
+            parent_flow_run_id=FlowRunFilterParentFlowRunId(any_=[run.id])))
+    return run, children
+
+
+def test_a_failed_pipeline_ends_failed_naming_the_stage(api_url, tmp_path):
+    """`gift pipeline` with one failing stage: exit 1, the MLflow parent run FAILED with the stage in
+    `failed_stages`, named (flow, targets, profile, start) as its Prefect flow run is, with its settings as params;
+    the last line says what ran, what failed and where the logs are."""
+    repo = dvc_repo(tmp_path / "repo", {
+        "a": {"cmd": "python -c 'import sys; sys.exit(3)'", "outs": ["a.txt"]},
+        "b": {"cmd": STAMP.format(sleep=0, out="b.txt"), "outs": ["b.txt"]},
+        "c": {"cmd": STAMP.format(sleep=0, out="c.txt"), "deps": ["a.txt"], "outs": ["c.txt"]}})
+    (repo / "params.yaml").write_text((ROOT / "params.yaml").read_text())
+    env = pipeline_env(api_url, repo, ROOT, GIFT_ZYGOTE="")   # no zygote: these stages are not gift's
+    result = subprocess.run([sys.executable, "-m", "tasks.cli", "pipeline"], cwd=repo, env=env, capture_output=True,
+                            text=True, timeout=300)
+    assert result.returncode == 1, result.stdout + result.stderr
+    last = result.stdout.strip().splitlines()[-1]
+    assert last.startswith("stages: ran 1 (b)") and "failed 1 (a)" in last and "not run 1" in last, last
+    assert "logs/stages/<stage>.log" in last
+    [parent] = parent_runs(repo)
+    assert parent.info.status == "FAILED" and parent.data.tags["failed_stages"] == "a"
+    assert re.fullmatch(r"pipeline all embedded \d\d-\d\d \d\d:\d\d", parent.info.run_name), parent.info.run_name
+    assert parent.data.params["targets"] == "all" and parent.data.params["jobs"] == "2"
+    assert parent.data.params["profile"] == "embedded" and "git_commit" in parent.data.tags
+    flow_run, _ = pipeline_flow_run(parent.info.run_name)
+    assert flow_run.state.is_failed()
+
+
+SLEEPY = """import os, subprocess, time
+from pathlib import Path
+
+def sleepy(params, seed, **options):   # a stage with a worker process, that runs until it is stopped
+    worker = subprocess.Popen(["sleep", "300"])
+    Path("pids").mkdir(exist_ok=True)
+    Path(f"pids/{seed}").write_text(f"{os.getpid()} {worker.pid}")
+    time.sleep(300)
+"""
+
+
+@pytest.fixture(scope="module")
+def sleepy_repo(tmp_path_factory):
+    """A copy of the checkout whose dvc.yaml is two gift stages (`run-stage sleepy`) that run until stopped."""
+    import yaml
+
+    repo = tmp_path_factory.mktemp("sleepy") / "repo"
+    repo.mkdir()
+    copy_checkout(repo)
+    register_stage(repo, "sleepy", SLEEPY)
+    subprocess.run(["dvc", "init", "--no-scm", "-f", "-q"], cwd=repo, check=True)
+    (repo / "dvc.yaml").write_text(yaml.safe_dump({"stages": {
+        name: {"cmd": f"python -m tasks.cli run-stage sleepy --seed {seed}", "outs": [f"{name}.txt"]}
+        for seed, name in enumerate("ab", 1)}}))
+    return repo
+
+
+def start_sleepy_pipeline(repo: Path, env: dict) -> tuple[subprocess.Popen, list]:
+    """`gift pipeline` in `repo`, once both stages run; returns it and every process under it then."""
+    import psutil
+
+    shutil.rmtree(repo / "pids", ignore_errors=True)
+    pipeline = subprocess.Popen([sys.executable, "-m", "tasks.cli", "pipeline"], cwd=repo, env=env,
+                                stdout=open(repo / "pipeline.log", "w"), stderr=subprocess.STDOUT)
+    deadline = time.time() + 240   # a Prefect server (SIGKILL test) and the zygote's preload come first
+    while len(list((repo / "pids").glob("*"))) < 2 and time.time() < deadline and pipeline.poll() is None:
+        time.sleep(0.5)
+    time.sleep(0.5)
+    assert len(list((repo / "pids").glob("*"))) == 2, (repo / "pipeline.log").read_text()[-3000:]
+    stage_pids = {int(pid) for f in (repo / "pids").glob("*") for pid in f.read_text().split()}
+    family = psutil.Process(pipeline.pid).children(recursive=True)
+    assert stage_pids <= {p.pid for p in family}, "the stages do not run under the pipeline"
+    return pipeline, family
+
+
+def none_left(family: list, seconds: float) -> list:
+    import psutil
+
+    gone, alive = psutil.wait_procs(family, timeout=seconds)
+    return [(p.pid, p.cmdline()) for p in alive if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+
+
+def test_sigterm_to_gift_pipeline_leaves_nothing_and_ends_killed(api_url, sleepy_repo):
+    """SIGTERM to `gift pipeline` while two stages run (in the zygote): within 60 s it exits 1 and nothing it
+    started is left (dvc, stage clients, zygote and its children, their workers); the MLflow parent run is KILLED
+    naming both stages; no stage flow run is left unfinished in Prefect."""
+    pipeline, family = start_sleepy_pipeline(sleepy_repo, pipeline_env(api_url, sleepy_repo))
+    try:
+        pipeline.send_signal(signal.SIGTERM)
+        assert pipeline.wait(timeout=60) == 1, (sleepy_repo / "pipeline.log").read_text()[-3000:]
+        assert not none_left(family, 10)
+    finally:
+        pipeline.kill()
+    output = (sleepy_repo / "pipeline.log").read_text()
+    assert "stopped: ['a', 'b'] were running" in output and "failed 2 (a, b)" in output, output[-3000:]
+    parent = max(parent_runs(sleepy_repo), key=lambda run: run.info.start_time)
+    assert parent.info.status == "KILLED" and parent.data.tags["failed_stages"] == "a, b"
+    flow_run, children = pipeline_flow_run(parent.info.run_name)
+    assert sorted(c.name for c in children) == ["sleepy 1", "sleepy 2"]
+    assert all(c.state.is_final() and not c.state.is_completed() for c in children), [c.state for c in children]
+
+
+def test_sigkill_of_gift_pipeline_leaves_nothing(sleepy_repo, tmp_path):
+    """SIGKILL of `gift pipeline` alone (no handler runs): within 45 s nothing it started is left, its own
+    Prefect server included (about 12 s to stop)."""
+    env = pipeline_env(None, sleepy_repo, PREFECT_HOME=str(tmp_path / "prefect"))
+    pipeline, family = start_sleepy_pipeline(sleepy_repo, env)
+    try:
+        assert any("prefect" in " ".join(p.cmdline()) and "server" in p.cmdline() for p in family)
+        pipeline.kill()
+        pipeline.wait()
+        assert not none_left(family, 45)
+    finally:
+        pipeline.kill()

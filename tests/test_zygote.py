@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from smoke_repo import copy_checkout, make_smoke_repo, run
+from smoke_repo import copy_checkout, make_smoke_repo, register_stage, run
 from tasks.zygote import start_zygote
 
 pytestmark = pytest.mark.slow   # the zygote's preload (torch, lerobot, diffusers, ...) costs ~12 s before its first fork
@@ -24,15 +24,6 @@ def cpu_seconds_of(command: list[str], repo: Path, env: dict, **options) -> tupl
     result = subprocess.run(command, cwd=repo, env=env, capture_output=True, text=True, timeout=300, **options)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return result, after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
-
-
-def register_stage(repo: Path, name: str, body: str) -> None:
-    """A stage module tasks/<name>.py in the copy, listed in its tasks/cli.py STAGES (as a real stage is)."""
-    (repo / "tasks" / f"{name}.py").write_text(body)
-    cli = repo / "tasks" / "cli.py"
-    entry = f'    "{name}": "tasks.{name}:{name}",\n'
-    if entry not in cli.read_text():
-        cli.write_text(cli.read_text().replace('STAGES = {\n', 'STAGES = {\n' + entry))
 
 
 @pytest.fixture(scope="module")
