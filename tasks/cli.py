@@ -188,13 +188,15 @@ def pipeline(
     """The DVC stages of `targets` (default: all), up to `jobs` at once: the flow gift-pipeline
     (flows/pipelines.py) on one local Prefect server, inside one MLflow parent run (every stage run nests under
     it). SIGTERM / Ctrl-C stop every running stage; the parent run then ends KILLED."""
-    from flows.dvc_tasks import StageFailed
-    from flows.pipelines import gift_pipeline
     from tasks.prefect_server import local_server
 
     _load(None, profile)   # a bad params.yaml or profile fails here, with its message
     _exit_on_sigterm()   # the scheduler forwards SIGTERM to the stages while they run; before and after, exit cleanly
     with local_server():
+        # Prefect reads its settings when first imported: after local_server has named the server
+        from flows.dvc_tasks import StageFailed
+        from flows.pipelines import gift_pipeline
+
         try:
             gift_pipeline(profile=profile, targets=targets or None, jobs=jobs, force=force)
         except StageFailed as failure:   # the flow run is Failed; the stage logs hold the details
