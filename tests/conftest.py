@@ -1,4 +1,5 @@
 import os
+import signal
 import sys
 import time
 
@@ -10,6 +11,15 @@ os.environ["HF_HUB_OFFLINE"] = "1"
 os.environ["TRANSFORMERS_OFFLINE"] = "1"
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 os.environ.setdefault("MLFLOW_ALLOW_FILE_STORE", "true")
+
+
+def pytest_configure(config):
+    """SIGTERM (`timeout`, CI's time limit) ends the run as Ctrl-C does: the fixtures' teardown stops their Prefect
+    servers, and subprocess.run kills the command it waits on (a `gift pipeline`, whose processes die with it)."""
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    signal.signal(signal.SIGTERM, interrupt)
 
 
 @pytest.fixture(scope="session")
