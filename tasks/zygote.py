@@ -122,7 +122,9 @@ def serve(path: str):
     counts = {"forked": 0, "declined": 0}
 
     def stop(*_):
-        print(f"zygote: forked {counts['forked']} stage processes; {counts['declined']} ran in their own",
+        declined = (f"; {counts['declined']} started their own interpreter (their import-time environment "
+                    "differed)") if counts["declined"] else ""
+        print(f"zygote: {counts['forked']} stage process(es) started with torch & co. already imported{declined}",
               file=sys.stderr)
         sys.exit(0)
 

@@ -39,7 +39,7 @@ def zygote(tmp_path_factory):
     process = start_zygote(socket_path, cwd=repo, env=env, stderr=subprocess.PIPE, text=True)
     yield {"repo": repo, "env": env, "zygote_env": {**env, "GIFT_ZYGOTE": socket_path}, "process": process}
     process.terminate()
-    assert "zygote: forked" in process.communicate(timeout=30)[1]
+    assert "stage process(es) started with torch & co. already imported" in process.communicate(timeout=30)[1]
 
 
 CLI = [sys.executable, "-m", "tasks.cli"]
@@ -99,7 +99,7 @@ def start_probe(zygote) -> tuple[subprocess.Popen, list[int]]:
     (repo / "probe.pids").unlink(missing_ok=True)
     client = subprocess.Popen(CLI + ["run-stage", "probe"], cwd=repo, env=zygote["zygote_env"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.time() + 60
+    deadline = time.time() + 120   # a fresh zygote preloads first
     while not (repo / "probe.pids").exists() and time.time() < deadline:
         time.sleep(0.05)
     time.sleep(0.1)
@@ -123,6 +123,21 @@ def test_sigkill_of_the_client_kills_the_stage_and_its_workers(zygote):
     assert gone_within(pids, 2.0), [Path(f"/proc/{pid}/cmdline").read_bytes() for pid in pids if alive(pid)]
 
 
+def test_the_zygote_killed_kills_its_children_and_their_workers(zygote, tmp_path):
+    """A zygote of its own (the fixture's serves the other tests), SIGKILLed while a stage runs in its child:
+    the child (a parent-pid watch) and the child's worker are gone within 3 s."""
+    socket_path = str(tmp_path / "zygote.sock")
+    process = start_zygote(socket_path, cwd=zygote["repo"], env=zygote["env"], stderr=subprocess.DEVNULL)
+    try:
+        client, pids = start_probe({**zygote, "zygote_env": {**zygote["zygote_env"], "GIFT_ZYGOTE": socket_path}})
+        process.kill()
+        process.wait()
+        assert gone_within(pids, 3.0), [Path(f"/proc/{pid}/cmdline").read_bytes() for pid in pids if alive(pid)]
+        assert client.wait(timeout=10) != 0   # it lost its stage
+    finally:
+        process.kill()
+
+
 def test_sigterm_to_the_client_reaches_the_stage_group_and_its_exit_code_comes_back(zygote):
     client, pids = start_probe(zygote)
     client.send_signal(signal.SIGTERM)
@@ -137,6 +152,7 @@ def test_pipeline_runs_its_stages_in_the_zygote(tmp_path):
     env.pop("GIFT_ZYGOTE", None)
     result = run(CLI + ["pipeline", "split@tabletop"], repo, env, timeout=600)
     assert result.stdout.count("Running stage") == 2, result.stdout   # make_dataset@tabletop, split@tabletop
-    assert "zygote: forked 2 stage processes; 0 ran in their own" in result.stderr, result.stderr[-3000:]
+    assert "zygote: 2 stage process(es) started with torch & co. already imported\n" in result.stderr, \
+        result.stderr[-3000:]
     assert (repo / "metrics" / "split" / "tabletop.json").exists()
     assert "Running stage" not in run(["dvc", "repro", "split@tabletop"], repo, env).stdout
