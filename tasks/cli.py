@@ -10,6 +10,7 @@ if __name__ == "__main__":   # a stage process: run in the pipeline's zygote if 
 import importlib
 import json
 import os
+import re
 import signal
 import sys
 from pathlib import Path
@@ -29,13 +30,21 @@ STAGE_ENV = {
     "PREFECT_LOGGING_LEVEL": "INFO", "PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL": "WARNING",
     "MLFLOW_ALLOW_FILE_STORE": "true",
 }
+# third-party deprecation notices a user can do nothing about: (start of the message, category)
+QUIET_WARNINGS = (("Support for Transformers < 5.6 is deprecated", FutureWarning),)   # peft, on lerobot's pin
+STAGE_ENV["PYTHONWARNINGS"] = ",".join(f"ignore:{message}:{category.__name__}" for message, category in QUIET_WARNINGS)
 
 
 @app.callback()
 def stage_environment() -> None:
-    """Fill in STAGE_ENV where the caller has not set it, before any stage imports mujoco or Prefect."""
+    """Fill in STAGE_ENV where the caller has not set it, before any stage imports mujoco or Prefect; the
+    quieted warnings also in this process (the environment reaches the processes it starts)."""
+    import warnings
+
     for key, value in STAGE_ENV.items():
         os.environ.setdefault(key, value)
+    for message, category in QUIET_WARNINGS:
+        warnings.filterwarnings("ignore", message=re.escape(message), category=category)
 
 # stage name -> "module:function". Each function takes (params, **stage options).
 STAGES = {

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import sqlite3
 import subprocess
 from contextlib import contextmanager
@@ -92,6 +93,13 @@ def _flatten(prefix: str, value, out: dict) -> dict:
     return out
 
 
+def variant_first(run_name: str, variant: str | None) -> str:
+    """`evaluate-mini-cogact-gift-tabletop-gt-42` -> `gift: evaluate-mini-cogact-tabletop-gt-42`: the runs table cuts
+    long names, and what tells one stage's runs apart is mostly the policy variant."""
+    rest = re.sub(rf"-{re.escape(variant)}(?=-|$)", "", run_name, count=1) if variant else run_name
+    return run_name if rest == run_name else f"{variant}: {rest}"
+
+
 @contextmanager
 def stage_run(params: Params, stage: str, run_name: str, tags: dict | None = None, log_params: dict | None = None):
     """Open the MLflow run of one stage invocation, nested under the pipeline's parent run if there is one."""
@@ -103,7 +111,8 @@ def stage_run(params: Params, stage: str, run_name: str, tags: dict | None = Non
         all_tags["mlflow.parentRunId"] = parent
     axes = {key: all_tags[key] for key in AXES if key in all_tags}
     # nested: a stage called in the pipeline's own process (stage processes find the parent in PARENT_ENV)
-    with mlflow.start_run(run_name=run_name, tags=all_tags, nested=mlflow.active_run() is not None) as run:
+    with mlflow.start_run(run_name=variant_first(run_name, all_tags.get("variant")), tags=all_tags,
+                          nested=mlflow.active_run() is not None) as run:
         mlflow.log_params({**axes, **_flatten("", log_params or {}, {})})
         yield run
 

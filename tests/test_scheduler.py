@@ -1,0 +1,80 @@
+"""The pipeline's bookkeeping without a server (fast): what DVC's lock says changed, the log a viewer gets, the last
+line, the run names, the deployments' tags, the warnings quieted in the stage environment. The scheduler on real
+DVC and Prefect: tests/test_prefect.py."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from datetime import datetime
+
+import pytest
+
+from flows.dvc_tasks import locked_outs, readable_log, summary
+from flows.pipelines import run_name, targets_label
+from tasks.tracking import variant_first
+
+
+def test_locked_outs_reads_one_stages_outputs_and_none_when_unreadable(tmp_path):
+    lock = tmp_path / "dvc.lock"
+    lock.write_text("schema: '2.0'\nstages:\n  a:\n    cmd: x\n    outs:\n    - path: a.txt\n      md5: 1\n")
+    assert locked_outs("a", lock) == [{"path": "a.txt", "md5": 1}]
+    assert locked_outs("b", lock) is None
+    lock.write_text("schema: '2.0'\nstages:\n  a:\n    outs: [")   # caught half-written by another stage
+    assert locked_outs("a", lock) is None
+    assert locked_outs("a", tmp_path / "missing.lock") is None
+
+
+def test_readable_log_keeps_a_line_per_tenth_of_a_progress_bar():
+    bar = "".join(f"\rtrain gift: {p:3d}%|{'#' * (p // 10):<10}| {p}/100" for p in range(101))
+    lines = readable_log(f"Running stage 'x':\n{bar}\ndone\n").splitlines()
+    progress = [line for line in lines if line.startswith("train gift")]
+    assert [line.split(":")[1].split("%")[0].strip() for line in progress] == [str(p) for p in range(0, 101, 10)]
+    assert lines[0] == "Running stage 'x':" and lines[-1] == "done"
+
+
+def test_summary_says_what_ran_what_was_skipped_and_where_the_logs_are():
+    record = {"seconds": 1.0, "log": "logs/stages/x.log"}
+    results = [{**record, "stage": "a", "ran": True, "restored": False, "changed": True},
+               {**record, "stage": "b", "ran": False, "restored": True, "changed": True},
+               {**record, "stage": "c", "ran": False, "restored": False, "changed": False}]
+    assert summary(results) == ("stages: ran 1 (a); restored 1 from DVC's run-cache; 1 up to date. "
+                                "Logs: logs/stages/<stage>.log")
+    assert "; failed 1 (d); not run 2." in summary(results, ["d"], ["e", "f"])
+
+
+def test_run_names_tell_runs_apart():
+    started = datetime(2026, 12, 17, 23, 5)
+    assert run_name(f"pipeline {targets_label(None)}", "embedded", started) == "pipeline all embedded 12-17 23:05"
+    assert targets_label(["split@tabletop"]) == "split@tabletop"
+    assert targets_label(["a", "b", "c"]) == "a +2"
+    assert variant_first("evaluate-mini-cogact-gift-tabletop-gt-42", "gift") == "gift: evaluate-mini-cogact-tabletop-gt-42"
+    assert variant_first("evaluate-mini-cogact-gift_no_lang-tabletop", "gift") == "evaluate-mini-cogact-gift_no_lang-tabletop"
+    assert variant_first("pretrain-mini-cogact-tabletop", None) == "pretrain-mini-cogact-tabletop"
+
+
+def test_deployment_runs_are_named_and_tagged_like_stage_runs():
+    from flows.serve import deployments
+
+    tags = {d.name: set(d.tags) for d in deployments("smoke")}
+    assert tags["injection"] == {"deployment:injection", "ablation:injection", "profile:smoke"}
+    assert tags["embedded"] == {"deployment:embedded", "profile:smoke"}
+    from flows.pipelines import gift_ablation, gift_pipeline
+
+    assert callable(gift_pipeline.flow_run_name) and callable(gift_ablation.flow_run_name)
+
+
+@pytest.mark.slow   # imports peft (torch, transformers) in a fresh process
+def test_the_peft_deprecation_notice_is_quiet_in_the_stage_environment():
+    from importlib.metadata import version
+
+    from packaging.version import Version
+
+    if Version(version("transformers")) >= Version("5.6"):
+        pytest.skip("transformers >= 5.6: PEFT no longer warns; drop the filter in tasks/cli.py")
+    from tasks.cli import STAGE_ENV
+
+    env = {**os.environ, "PYTHONWARNINGS": STAGE_ENV["PYTHONWARNINGS"]}
+    quiet = subprocess.run([sys.executable, "-c", "import peft"], env=env, capture_output=True, text=True)
+    assert quiet.returncode == 0 and "Support for Transformers" not in quiet.stderr, quiet.stderr
