@@ -2,9 +2,9 @@
 the editing-seed robustness table. `gift pipeline` runs gift_pipeline; `make serve` serves all three.
 
 Each is one Prefect flow run and one MLflow parent run of the same name (the flow, its targets or "all", the
-profile, the start time), with the targets, jobs and profile as params and tags; the stages run in a zygote (tasks/zygote.py). When
-it ends, for whatever reason, the stage flow runs it leaves unfinished are set Crashed, and its last line says
-what ran, what was skipped and where the logs are.
+profile, the start time), with the targets, jobs, force and profile as params and tags beside the git commit;
+the stages run in a zygote (tasks/zygote.py). When it ends, for whatever reason, the stage flow runs it leaves
+unfinished are set Crashed, and its last line says what ran, what was skipped and where the logs are.
 """
 
 from __future__ import annotations

@@ -127,13 +127,16 @@ def end_unfinished_children(flow_run_id: str, why: str) -> list[str]:
     from prefect.states import Crashed
 
     ended, parents = [], [uuid.UUID(str(flow_run_id))]
-    with get_client(sync_client=True) as client:
-        while parents:
-            children = client.read_flow_runs(flow_run_filter=FlowRunFilter(
-                parent_flow_run_id=FlowRunFilterParentFlowRunId(any_=parents)))
-            for child in children:
-                if child.state is None or not child.state.is_final():
-                    client.set_flow_run_state(child.id, Crashed(message=why), force=True)
-                    ended.append(child.name)
-            parents = [child.id for child in children]
+    try:
+        with get_client(sync_client=True) as client:
+            while parents:
+                children = client.read_flow_runs(flow_run_filter=FlowRunFilter(
+                    parent_flow_run_id=FlowRunFilterParentFlowRunId(any_=parents)))
+                for child in children:
+                    if child.state is None or not child.state.is_final():
+                        client.set_flow_run_state(child.id, Crashed(message=why), force=True)
+                        ended.append(child.name)
+                parents = [child.id for child in children]
+    except Exception as error:   # the server gone too: the pipeline's own error is the one to show
+        print(f"could not set the unfinished stage flow runs Crashed: {error}", file=sys.stderr)
     return ended
