@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import sqlite3
 import subprocess
 from contextlib import contextmanager
@@ -92,6 +93,13 @@ def _flatten(prefix: str, value, out: dict) -> dict:
     return out
 
 
+def variant_first(run_name: str, variant: str | None) -> str:
+    """`evaluate-mini-cogact-gift-tabletop-gt-42` -> `gift: evaluate-mini-cogact-tabletop-gt-42`: the runs table cuts
+    long names, and what tells one stage's runs apart is mostly the policy variant."""
+    rest = re.sub(rf"-{re.escape(variant)}(?=-|$)", "", run_name, count=1) if variant else run_name
+    return run_name if rest == run_name else f"{variant}: {rest}"
+
+
 @contextmanager
 def stage_run(params: Params, stage: str, run_name: str, tags: dict | None = None, log_params: dict | None = None):
     """Open the MLflow run of one stage invocation, nested under the pipeline's parent run if there is one."""
@@ -103,26 +111,42 @@ def stage_run(params: Params, stage: str, run_name: str, tags: dict | None = Non
         all_tags["mlflow.parentRunId"] = parent
     axes = {key: all_tags[key] for key in AXES if key in all_tags}
     # nested: a stage called in the pipeline's own process (stage processes find the parent in PARENT_ENV)
-    with mlflow.start_run(run_name=run_name, tags=all_tags, nested=mlflow.active_run() is not None) as run:
+    with mlflow.start_run(run_name=variant_first(run_name, all_tags.get("variant")), tags=all_tags,
+                          nested=mlflow.active_run() is not None) as run:
         mlflow.log_params({**axes, **_flatten("", log_params or {}, {})})
         yield run
 
 
 @contextmanager
-def pipeline_run(params: Params, name: str):
-    """The parent run of one pipeline invocation; stage processes find it through the environment."""
+def pipeline_run(params: Params, name: str, settings: dict | None = None):
+    """The parent run of one pipeline invocation; stage processes find it through the environment. `settings`
+    (targets, jobs, ...) become params and tags. It ends FINISHED, FAILED on an error, KILLED when stopped (an
+    error with `stopped` set, Ctrl-C, SIGTERM's SystemExit), with the failed stages (an error's `failed`) in
+    the tag `failed_stages`."""
     configure(params)
-    tags = {"stage": "pipeline", "git_commit": git_commit(), "params_hash": params.hash(), "profile": params.profile}
-    with mlflow.start_run(run_name=name, tags=tags) as run:
-        previous = os.environ.get(PARENT_ENV)
-        os.environ[PARENT_ENV] = run.info.run_id
-        try:
-            yield run
-        finally:
-            if previous is None:
-                os.environ.pop(PARENT_ENV, None)
-            else:
-                os.environ[PARENT_ENV] = previous
+    settings = {key: json.dumps(value) if isinstance(value, list) else str(value)
+                for key, value in (settings or {}).items()}
+    tags = {"stage": "pipeline", "git_commit": git_commit(), "params_hash": params.hash(), "profile": params.profile,
+            **settings}
+    run = mlflow.start_run(run_name=name, tags=tags)
+    mlflow.log_params({"profile": params.profile, **settings})
+    previous = os.environ.get(PARENT_ENV)
+    os.environ[PARENT_ENV] = run.info.run_id
+    status = "FINISHED"
+    try:
+        yield run
+    except BaseException as error:
+        if not (isinstance(error, SystemExit) and error.code in (0, None)):
+            stopped = getattr(error, "stopped", False) or isinstance(error, (KeyboardInterrupt, SystemExit))
+            status = "KILLED" if stopped else "FAILED"
+            mlflow.set_tag("failed_stages", ", ".join(getattr(error, "failed", [])) or "none")
+        raise
+    finally:
+        if previous is None:
+            os.environ.pop(PARENT_ENV, None)
+        else:
+            os.environ[PARENT_ENV] = previous
+        mlflow.end_run(status)
 
 
 def write_metrics(path: Path, metrics: dict, log: bool = True) -> None:
