@@ -72,9 +72,9 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
                                 params.evaluate.trials_per_task, params.seed_offset_of(seeds))
     # goal_source: the goals of the table this run belongs to (base and baseline runs read none: uses_goal)
     tags = {"backbone": backbone, "variant": variant, "benchmark": benchmark, "settings": ",".join(settings),
-            "goal_source": source, "uses_goal": str(uses_goal).lower(), "goal_seed": str(seed), "seeds": seeds}
+            "goal_source": source, "uses_goal": str(uses_goal).lower(), "goal_seed": str(seed), "eval_seeds": seeds}
     with stage_run(params, "evaluate", f"evaluate-{name}", tags=tags,
-                   log_params={"seed": seed, "trials_per_task": params.evaluate.trials_per_task}):
+                   log_params={"trials_per_task": params.evaluate.trials_per_task}):
         goals = None
         if uses_goal:
             goals = load_goals(paths.goal_index_path(source, seed), paths.goal_cache_dir() / f"{source}-{seed}")
@@ -89,12 +89,33 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
                          for s in settings},
             "episodes": episode_records(summary["records"]),
         }
-        write_metrics(paths.metrics_path("evaluate", name), metrics)
+        write_metrics(paths.metrics_path("evaluate", name), metrics, log=False)
+        mlflow.log_metrics({**headline_metrics(metrics["settings"]), "wall_seconds": metrics["wall_seconds"]})
+        mlflow.log_table(pd.DataFrame(per_task_rows(metrics["settings"]), columns=PER_TASK_FIELDS),
+                         artifact_file="per_task.json")
         mlflow.log_table(pd.DataFrame(metrics["episodes"], columns=EPISODE_FIELDS), artifact_file="episodes.json")
         return {s: m["success_mean"] for s, m in metrics["settings"].items()}
 
 
+def initials(setting: str) -> str:
+    return "".join(word[0] for word in setting.split("_")).upper()   # visual_matching -> VM
+
+
+def headline_metrics(settings: dict[str, dict]) -> dict[str, float]:
+    """The few numbers a compare view needs, named to sort first: the success mean in each setting
+    (`success/VM`, `success/VA`) and over the settings (`success/mean`). Per task: `per_task.json`."""
+    rates = {f"success/{initials(setting)}": m["success_mean"] for setting, m in settings.items()}
+    return {**rates, "success/mean": sum(rates.values()) / len(rates)}
+
+
+PER_TASK_FIELDS = ("setting", "task", "success", "episode_length")
 EPISODE_FIELDS = ("task", "setting", "seed", "success", "length")
+
+
+def per_task_rows(settings: dict[str, dict]) -> list[dict]:
+    """One row per setting and task: its success rate and mean episode length."""
+    return [{"setting": setting, "task": task, "success": rate, "episode_length": m["episode_length"][task]}
+            for setting, m in settings.items() for task, rate in m["success"].items()]
 
 
 def episode_records(records: list[dict]) -> list[dict]:

@@ -88,7 +88,8 @@ def goals(params: Params, source: str, seed: int) -> dict:
         index = {k: v for part_index, _ in parts for k, v in part_index.items()}
         save_goal_index(index, paths.goal_index_path(source, seed))
         generated = sum(stats["generated"] for _, stats in parts)
-        metrics = {"source": source, "seed": seed, "episodes": len(index), "shards": len(parts),
+        # goal_source / goal_seed: the run's params (write_metrics logs the rest as metrics)
+        metrics = {"goal_source": source, "goal_seed": seed, "episodes": len(index), "shards": len(parts),
                    "generated": generated,
                    "hits": sum(stats["hits"] for _, stats in parts), "seconds": seconds,
                    "seconds_per_goal": seconds_per_goal(index.values(), cache_dir)}  # batch-1, from the sidecars

@@ -11,6 +11,7 @@ from prefect import task
 from gift_core import paths, report
 from gift_core.atomic import write_file
 from gift_core.config import Params
+from tasks.evaluate import initials
 from tasks.tracking import stage_run
 
 TABLES = paths.REPORTS / "tables"
@@ -46,10 +47,6 @@ def build_tables(params: Params) -> list[report.Table]:
     if quality.exists():
         tables.append(report.edit_quality_table(json.loads(quality.read_text())))
     return tables
-
-
-def initials(setting: str) -> str:
-    return "".join(word[0] for word in setting.split("_")).upper()   # visual_matching -> VM
 
 
 def write_summary(params: Params) -> list[Path]:

@@ -40,8 +40,16 @@ def exported_flow_run():
             os.environ[PARENT_FLOW_ENV] = previous
 
 
+# `gift run-stage` options -> the names MLflow's params and tags use (tasks/tracking.py AXES)
+OPTION_NAMES = {"source": "goal_source", "seed": "goal_seed", "seeds": "eval_seeds"}
+
+
+def named_options(options: dict) -> dict:
+    return {OPTION_NAMES.get(key, key): value for key, value in options.items()}
+
+
 def stage_tags(stage: str, options: dict) -> list[str]:
-    return [f"stage:{stage}", *(f"{key}:{value}" for key, value in options.items())]
+    return [f"stage:{stage}", *(f"{key}:{value}" for key, value in named_options(options).items())]
 
 
 def run_stage_flow(stage: str, options: dict, body: Callable[[], object]):
@@ -65,8 +73,9 @@ def run_stage_flow(stage: str, options: dict, body: Callable[[], object]):
             tracking_task = client.create_task_run(
                 task=Task(name=stage, fn=stage_body), flow_run_id=uuid.UUID(parent), name=name,
                 dynamic_key=uuid.uuid4().hex, extra_tags=labels, state=Pending())
-        flow_run = client.create_flow_run(stage_flow, name=name, parameters={"options": options}, tags=labels,
+        flow_run = client.create_flow_run(stage_flow, name=name, parameters={"options": named_options(options)},
+                                          tags=labels,
                                           parent_task_run_id=tracking_task.id if tracking_task else None,
                                           state=Pending())
     with tags(*labels):   # the stage's own flows (rollout and goal shards) carry the same tags
-        return run_flow(stage_flow, flow_run=flow_run, parameters={"options": options})
+        return run_flow(stage_flow, flow_run=flow_run, parameters={"options": named_options(options)})

@@ -22,8 +22,10 @@ from gift_core.atomic import write_file
 from gift_core.config import Params
 
 PARENT_ENV = "GIFT_MLFLOW_PARENT_RUN"
-# tags that are also params, so the compare view can plot and group by them
-AXES = ("backbone", "variant", "benchmark", "goal_source", "uses_goal")
+# Tags that are also params, so the compare view can plot and group by them. One vocabulary with the
+# Prefect tags (tasks/stage_flows.py): goal_source / goal_seed (the goals a run reads or makes), data_seed
+# (the demonstrations' seed), eval_seeds (`evaluation` or `validation`: the rollout seed range).
+AXES = ("backbone", "variant", "benchmark", "goal_source", "goal_seed", "eval_seeds", "uses_goal")
 
 
 def git_commit() -> str:

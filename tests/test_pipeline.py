@@ -77,11 +77,12 @@ def test_mlflow_run_tree(smoke, monkeypatch):
         assert run.data.tags["params_hash"] == parent.data.tags["params_hash"]
         assert len(run.data.tags["git_commit"]) == 40
     evaluations = [r for r in children if r.data.tags["stage"] == "evaluate"]
-    assert all("settings.visual_matching.success_mean" in r.data.metrics for r in evaluations)
+    assert all("success/VM" in r.data.metrics for r in evaluations)
     assert {r.data.tags["variant"] for r in evaluations} >= {"base", "gift"}
     for run in evaluations:
-        assert {"backbone", "variant", "benchmark", "goal_source", "seed", "trials_per_task"} <= set(run.data.params)
-        assert "seed" not in run.data.metrics and run.data.tags["uses_goal"] in ("true", "false")
+        assert {"backbone", "variant", "benchmark", "goal_source", "goal_seed", "trials_per_task"} \
+            <= set(run.data.params)
+        assert "goal_seed" not in run.data.metrics and run.data.tags["uses_goal"] in ("true", "false")
     monkeypatch.chdir(smoke["repo"])   # artifact locations are relative to the clone
     episodes = client.load_table(experiment.experiment_id, "episodes.json", run_ids=[evaluations[0].info.run_id])
     assert set(episodes.columns) == {"task", "setting", "seed", "success", "length"} and len(episodes) > 0

@@ -46,10 +46,10 @@ def clone(tmp_path, monkeypatch):
 
 def evaluate_like_run(params, name: str = "evaluate-x") -> str:
     tags = {"backbone": "mini-cogact", "variant": "base", "benchmark": "tabletop", "goal_source": "gt",
-            "uses_goal": "false"}
-    with stage_run(params, "evaluate", name, tags=tags, log_params={"seed": 42, "trials_per_task": 2}) as run:
+            "goal_seed": "42", "uses_goal": "false"}
+    with stage_run(params, "evaluate", name, tags=tags, log_params={"trials_per_task": 2}) as run:
         write_metrics(Path("metrics/evaluate/x.json"),
-                      {"seed": 42, "trials_per_task": 2, "settings": {"visual_matching": {"success_mean": 0.5}}})
+                      {"goal_seed": 42, "trials_per_task": 2, "settings": {"visual_matching": {"success_mean": 0.5}}})
         Path("note.txt").write_text("hello")
         mlflow.log_artifact("note.txt", "notes")
         mlflow.log_table({"task": ["pick", "pick"], "seed": [100000, 100001], "success": [True, False]},
@@ -80,7 +80,7 @@ def test_artifacts_live_under_mlflow_relative_to_the_clone(clone, tmp_path):
 def test_axes_are_params_and_settings_are_not_metrics(clone):
     run = MlflowClient(STORE).get_run(evaluate_like_run(load_params()))
     for key, value in {"backbone": "mini-cogact", "variant": "base", "benchmark": "tabletop",
-                       "goal_source": "gt", "seed": "42", "trials_per_task": "2"}.items():
+                       "goal_source": "gt", "goal_seed": "42", "trials_per_task": "2"}.items():
         assert run.data.params[key] == value and key not in run.data.metrics
     assert run.data.tags["goal_source"] == "gt" and run.data.tags["uses_goal"] == "false"
     assert run.data.metrics["settings.visual_matching.success_mean"] == 0.5
@@ -125,3 +125,52 @@ def test_pipeline_jobs_come_from_the_environment_and_are_checked(monkeypatch):
         default_jobs()
     monkeypatch.delenv("GIFT_PIPELINE_JOBS")
     assert default_jobs() >= 1
+
+
+# the names before one vocabulary: the goal seed, the goal source and the seed range went by these
+OLD_NAMES = {"seed", "source", "seeds"}
+
+
+@pytest.mark.slow   # reads the runs of the smoke pipeline (tests/conftest.py `smoke`, run once per session)
+def test_one_vocabulary_in_mlflow_params_tags_and_prefect_tags(smoke, monkeypatch):
+    from prefect import get_client
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{smoke['repo'] / 'mlflow' / 'mlflow.db'}")
+    experiment = client.get_experiment_by_name("gift")
+    runs = client.search_runs([experiment.experiment_id], max_results=1000)
+    first = {}   # one stage run of each kind
+    for run in runs:
+        first.setdefault(run.data.tags["stage"], run)
+    assert {"make_dataset", "goals", "evaluate", "videos", "pretrain", "finetune", "report"} <= set(first), set(first)
+    for stage, run in first.items():
+        names = set(run.data.params) | set(run.data.tags) | set(run.data.metrics)
+        assert not OLD_NAMES & names, (stage, OLD_NAMES & names)
+    assert first["make_dataset"].data.params["data_seed"] == "0"
+    for stage in ("goals", "evaluate", "videos"):
+        run = first[stage]
+        for name in ("goal_source", "goal_seed"):
+            assert run.data.params[name] == run.data.tags[name] and name not in run.data.metrics, (stage, name)
+    evaluate = first["evaluate"].data
+    assert evaluate.params["goal_seed"] == "42" and evaluate.params["eval_seeds"] == "evaluation"
+    # the headline metrics only (smoke: one setting); the per-task numbers are a table
+    assert set(evaluate.metrics) == {"success/VM", "success/mean", "wall_seconds"}, set(evaluate.metrics)
+    monkeypatch.chdir(smoke["repo"])   # artifact locations are relative to the clone
+    per_task = client.load_table(experiment.experiment_id, "per_task.json", run_ids=[first["evaluate"].info.run_id])
+    assert sorted(per_task["task"]) == ["drawer", "pick"] and set(per_task["setting"]) == {"visual_matching"}
+    assert per_task["success"].mean() == pytest.approx(evaluate.metrics["success/VM"])
+
+    with temporary_settings({PREFECT_API_URL: smoke["server_env"]["PREFECT_API_URL"]}), \
+            get_client(sync_client=True) as prefect:
+        flow_runs = [f for f in prefect.read_flow_runs(limit=500) if any(t.startswith("stage:") for t in f.tags)]
+    tagged = {}   # stage -> the (goal_source, goal_seed) pairs its flow runs are tagged with
+    for flow_run in flow_runs:
+        tags = dict(t.split(":", 1) for t in flow_run.tags if ":" in t)
+        options = flow_run.parameters.get("options", {})   # a stage's flow run (not its rollout or goal shards)
+        assert not OLD_NAMES & set(tags) and not OLD_NAMES & set(options), (flow_run.name, flow_run.tags, options)
+        if tags["stage"] in ("goals", "evaluate"):
+            tagged.setdefault(tags["stage"], set()).add((tags["goal_source"], tags["goal_seed"]))
+    for stage in ("goals", "evaluate"):
+        in_mlflow = {(r.data.tags["goal_source"], r.data.tags["goal_seed"])
+                     for r in runs if r.data.tags["stage"] == stage}
+        assert tagged[stage] == in_mlflow, stage
