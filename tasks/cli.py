@@ -293,5 +293,34 @@ def ui(port: int = typer.Option(5000), host: str = typer.Option("127.0.0.1"),
                          "--port", str(port), "--workers", "1"])
 
 
+def declared_plots(dvc_yaml: Path = Path("dvc.yaml")) -> dict[str, str]:
+    """Every plot path dvc.yaml's stages declare -> the stage that writes it."""
+    import yaml
+
+    declared = {}
+    for stage, spec in yaml.safe_load(dvc_yaml.read_text())["stages"].items():
+        for entry in spec.get("plots", []):
+            declared[entry if isinstance(entry, str) else next(iter(entry))] = stage
+    return declared
+
+
+@app.command()
+def plots():
+    """`dvc plots show` of the figures that exist (HTML under dvc_plots/), naming the stage that writes
+    each one not there yet."""
+    import subprocess
+
+    present = []
+    for path, stage in declared_plots().items():
+        if Path(path).exists() and any(Path(path).iterdir()):
+            present.append(path)
+        else:
+            typer.secho(f"{path}: no figures yet; stage {stage} writes them (gift pipeline {stage})",
+                        fg="yellow", err=True)
+    if not present:
+        raise typer.Exit(1)
+    raise typer.Exit(subprocess.run(["dvc", "plots", "show", *present]).returncode)
+
+
 if __name__ == "__main__":
     app()

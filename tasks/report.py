@@ -12,11 +12,12 @@ from gift_core import paths, report
 from gift_core.atomic import write_file
 from gift_core.config import Params
 from tasks.evaluate import initials
-from tasks.tracking import stage_run
+from tasks.tracking import provenance, stage_run
 
 TABLES = paths.REPORTS / "tables"
 FIGURES = paths.REPORTS / "figures"
 SUMMARY = paths.METRICS / "summary"   # git-tracked DVC metrics: `dvc metrics diff`, `dvc exp show` compare them
+PROVENANCE = SUMMARY / "provenance.json"   # the commit and CPU the summaries came from: a row of their own
 
 
 def _read_dir(directory: Path) -> dict[str, dict]:
@@ -68,6 +69,12 @@ def write_summary(params: Params) -> list[Path]:
     return written
 
 
+def write_provenance(params: Params) -> Path:
+    """The commit, CPU and profile the summaries came from, beside them: `dvc metrics diff` names both runs'."""
+    write_file(PROVENANCE, json.dumps(provenance(params, str(SUMMARY)), indent=1, sort_keys=True) + "\n")
+    return PROVENANCE
+
+
 @task(name="report")
 def report_stage(params: Params) -> dict:
     with stage_run(params, "report", "report"):
@@ -87,6 +94,6 @@ def report_stage(params: Params) -> dict:
         summary = TABLES / "README.md"
         write_file(summary, intro + "\n".join(t.markdown() for t in tables))
         mlflow.log_artifacts(str(TABLES), "tables")
-        for path in write_summary(params):
+        for path in [*write_summary(params), write_provenance(params)]:
             mlflow.log_artifact(str(path), "summary")
         return {"tables": [t.name for t in tables]}

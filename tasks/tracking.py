@@ -36,6 +36,30 @@ def git_commit() -> str:
         return "unknown"
 
 
+def cpu_model() -> str:
+    """The CPU's model name (Linux /proc/cpuinfo), else what the platform says."""
+    import platform
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def provenance(params: Params, results: str) -> dict:
+    """Where a result came from: the commit (`+dirty` if a tracked file other than the pipeline's own
+    records, `results` and dvc.lock, differs from it), the CPU, its cores and the profile."""
+    commit = git_commit()
+    changed = commit != "unknown" and subprocess.run(
+        ["git", "diff", "--quiet", "HEAD", "--", ".", f":(exclude){results}", ":(exclude)dvc.lock"],
+        capture_output=True).returncode != 0
+    return {"git_commit": commit[:12] + ("+dirty" if changed else ""), "cpu": cpu_model(),
+            "cores": os.cpu_count(), "profile": params.profile}
+
+
 def dvc_lock_hash() -> str:
     lock = Path("dvc.lock")
     return hashlib.sha256(lock.read_bytes()).hexdigest()[:16] if lock.exists() else "none"
