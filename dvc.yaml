@@ -405,13 +405,14 @@ stages:
       - reports/plots:
           cache: false
 
-  # base vs GIFT rollout videos (first videos.episodes_per_task seeds of every task), goal image in a corner
+  # base vs GIFT rollout videos (first videos.episodes_per_task seeds of every task), the goal under GIFT;
+  # GIFT with each other goal source next to the main one on videos.goal_source_tasks
   videos:
     cmd: python -m tasks.cli run-stage videos
     deps:
       - models/policies/${ablations.benchmark}/${ablations.backbone}-base
       - models/policies/${ablations.benchmark}/${ablations.backbone}-gift
-      - goals/index/${evaluate.goal_source}-${goals.seed}.json
+      - goals/index   # every source's index: the main results' and the compared sources'
       - gift_core/video.py
       - gift_core/sim
       - tasks/videos.py

@@ -127,6 +127,9 @@ ablations:
 videos:                      # stage videos: base vs GIFT on the ablation backbone and benchmark
   episodes_per_task: 1       # the first K evaluation seeds of every task (at most evaluate.trials_per_task)
   fps: 10
+  # goal-dependent tasks (the goal shows which object): also GIFT with each other evaluated goal source
+  # (evaluate.extra_goal_sources, ablations.goal_sources) next to GIFT with evaluate.goal_source's goals
+  goal_source_tasks: [move_near, stack]
 
 tracking:
   uri: sqlite:///mlflow/mlflow.db

@@ -222,6 +222,8 @@ class VideoParams(Section):
     """Rollout videos (stage videos): base vs GIFT side by side on the ablation backbone and benchmark."""
     episodes_per_task: int = Field(1, ge=1, le=8)   # the first K evaluation seeds of every task
     fps: int = Field(10, ge=1, le=60)
+    # tasks of the ablation benchmark that also get one video per other goal source next to the main one
+    goal_source_tasks: list[str] = []
 
 
 class Params(Section):
@@ -295,6 +297,11 @@ class Params(Section):
                              f"{evaluation}..{evaluation + self.evaluate.trials_per_task - 1}")
         if self.editor.turbo_steps > self.editor.steps:
             raise ValueError("editor.turbo_steps: must not exceed editor.steps")
+        families = self.benchmarks[self.ablations.benchmark].task_families
+        unknown = [t for t in self.videos.goal_source_tasks if t not in families]
+        if unknown:
+            raise ValueError(f"videos.goal_source_tasks: unknown task(s) {unknown}; the task families of "
+                             f"ablations.benchmark {self.ablations.benchmark!r}: {families}")
         return self
 
     def init_of(self, backbone: str) -> str:

@@ -22,3 +22,5 @@ ablations:
   benchmark: libero
   variants: []
   goal_sources: []
+videos:
+  goal_source_tasks: []          # the default names tabletop tasks

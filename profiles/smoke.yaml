@@ -24,3 +24,5 @@ ablations:
   backbone: mini-cogact
   variants: [film]
   goal_sources: []              # ours: evaluate.extra_goal_sources
+videos:
+  goal_source_tasks: [drawer]   # runs the per-source videos (GIFT with the editor's goals next to GT)

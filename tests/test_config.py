@@ -126,6 +126,7 @@ def test_every_stage_in_dvc_yaml_resolves_to_a_function():
     ({"goals": {"sources": ["gt", "ours", "turbo", "susie", "degraded", "oracle"]}}, "goals.sources"),
     ({"evaluate": {"goal_source": "oracle"}}, "evaluate.goal_source"),
     ({"goals": {"degraded": "smudge"}}, "goals.degraded"),
+    ({"videos": {"goal_source_tasks": ["move_far"]}}, "videos.goal_source_tasks"),
 ])
 def test_every_name_is_checked_against_its_registry(overlay, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.") + r".*unknown"):

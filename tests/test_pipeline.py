@@ -30,7 +30,9 @@ def test_reports_come_from_stage_metrics(smoke):
     assert summary["gift"]["VM"] == round(evaluation["settings"]["visual_matching"]["success_mean"], 4)
     for plot in ("pretrain_tabletop.png", "finetune_tabletop.png"):
         assert (smoke["repo"] / "reports" / "plots" / plot).stat().st_size > 1000, plot
-    assert len(list((smoke["repo"] / "reports" / "videos").glob("*.mp4"))) == 2   # pick and drawer, 1 seed
+    videos = {p.name for p in (smoke["repo"] / "reports" / "videos").glob("*.mp4")}   # pick and drawer, 1 seed
+    assert videos == {"tabletop-mini-cogact-pick-100000.mp4", "tabletop-mini-cogact-drawer-100000.mp4",
+                      "tabletop-mini-cogact-drawer-100000-ours.mp4"}, videos   # + the editor's goals on drawer
 
 
 def test_goals_fan_out_over_mapped_shards(smoke):
