@@ -153,7 +153,7 @@ def pipeline_run(params: Params, name: str):
 
 def write_metrics(path: Path, metrics: dict, log: bool = True) -> None:
     """Write a DVC metrics file atomically and log its numeric leaves to the active MLflow run, except
-    those the run has as params (seed, trials_per_task: settings, not results)."""
+    those the run has as params (goal_seed, trials_per_task: settings, not results)."""
     write_file(path, json.dumps(metrics, indent=1, sort_keys=True))
     if log and mlflow.active_run():
         flat = _flatten("", metrics, {})
