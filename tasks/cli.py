@@ -312,7 +312,7 @@ def plots():
 
     present = []
     for path, stage in declared_plots().items():
-        if Path(path).exists() and any(Path(path).iterdir()):
+        if Path(path).is_file() or Path(path).is_dir() and any(Path(path).iterdir()):
             present.append(path)
         else:
             typer.secho(f"{path}: no figures yet; stage {stage} writes them (gift pipeline {stage})",
