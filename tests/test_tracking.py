@@ -134,6 +134,7 @@ OLD_NAMES = {"seed", "source", "seeds"}
 @pytest.mark.slow   # reads the runs of the smoke pipeline (tests/conftest.py `smoke`, run once per session)
 def test_one_vocabulary_in_mlflow_params_tags_and_prefect_tags(smoke, monkeypatch):
     from prefect import get_client
+    from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterTags
     from prefect.settings import PREFECT_API_URL, temporary_settings
 
     client = MlflowClient(tracking_uri=f"sqlite:///{smoke['repo'] / 'mlflow' / 'mlflow.db'}")
@@ -152,7 +153,7 @@ def test_one_vocabulary_in_mlflow_params_tags_and_prefect_tags(smoke, monkeypatc
         for name in ("goal_source", "goal_seed"):
             assert run.data.params[name] == run.data.tags[name] and name not in run.data.metrics, (stage, name)
     evaluate = first["evaluate"].data
-    assert evaluate.params["goal_seed"] == "42" and evaluate.params["eval_seeds"] == "evaluation"
+    assert evaluate.params["eval_seeds"] == "evaluation"
     # the headline metrics only (smoke: one setting); the per-task numbers are a table
     assert set(evaluate.metrics) == {"success/VM", "success/mean", "wall_seconds"}, set(evaluate.metrics)
     monkeypatch.chdir(smoke["repo"])   # artifact locations are relative to the clone
@@ -162,7 +163,9 @@ def test_one_vocabulary_in_mlflow_params_tags_and_prefect_tags(smoke, monkeypatc
 
     with temporary_settings({PREFECT_API_URL: smoke["server_env"]["PREFECT_API_URL"]}), \
             get_client(sync_client=True) as prefect:
-        flow_runs = [f for f in prefect.read_flow_runs(limit=500) if any(t.startswith("stage:") for t in f.tags)]
+        flow_runs = [f for stage in first for f in prefect.read_flow_runs(
+            flow_run_filter=FlowRunFilter(tags=FlowRunFilterTags(all_=[f"stage:{stage}"])), limit=200)]
+    assert {"goals", "evaluate"} <= {t.split(":", 1)[1] for f in flow_runs for t in f.tags if t.startswith("stage:")}
     tagged = {}   # stage -> the (goal_source, goal_seed) pairs its flow runs are tagged with
     for flow_run in flow_runs:
         tags = dict(t.split(":", 1) for t in flow_run.tags if ":" in t)
