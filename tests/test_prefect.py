@@ -99,6 +99,7 @@ def test_stage_flow_runs_nest_under_the_pipeline_flow_run(api_url):
         assert [c.name for c in children] == ["evaluate mini-cogact nope tabletop gt 42"]
         child = children[0]
         assert {"stage:evaluate", "backbone:mini-cogact", "variant:nope", "benchmark:tabletop"} <= set(child.tags)
+        assert {"goal_source:gt", "goal_seed:42"} <= set(child.tags)   # MLflow's names (tasks/tracking.py AXES)
         assert child.state.is_failed() and child.parameters["options"]["variant"] == "nope"
         assert client.read_flow(child.flow_id).name == "evaluate"
         tracking = client.read_task_run(child.parent_task_run_id)
