@@ -11,11 +11,13 @@ from prefect import task
 from gift_core import paths, report
 from gift_core.atomic import write_file
 from gift_core.config import Params
-from tasks.tracking import stage_run
+from tasks.evaluate import initials
+from tasks.tracking import provenance, stage_run
 
 TABLES = paths.REPORTS / "tables"
 FIGURES = paths.REPORTS / "figures"
 SUMMARY = paths.METRICS / "summary"   # git-tracked DVC metrics: `dvc metrics diff`, `dvc exp show` compare them
+PROVENANCE = SUMMARY / "provenance.json"   # the commit and CPU the summaries came from: a row of their own
 
 
 def _read_dir(directory: Path) -> dict[str, dict]:
@@ -65,10 +67,6 @@ def build_tables(params: Params, runs: dict) -> list[report.Table]:
     return tables
 
 
-def initials(setting: str) -> str:
-    return "".join(word[0] for word in setting.split("_")).upper()   # visual_matching -> VM
-
-
 def write_summary(params: Params, runs: dict) -> list[Path]:
     """The headline numbers, one small file per benchmark and backbone: the main results' success mean of
     each policy in each setting ({policy: {"VM": mean, "VA": mean}}), so `dvc metrics show` is a few short rows.
@@ -86,6 +84,12 @@ def write_summary(params: Params, runs: dict) -> list[Path]:
             write_file(path, json.dumps(summary, indent=1, sort_keys=True) + "\n")
             written.append(path)
     return written
+
+
+def write_provenance(params: Params) -> Path:
+    """The commit, CPU and profile the summaries came from, beside them: `dvc metrics diff` names both runs'."""
+    write_file(PROVENANCE, json.dumps(provenance(params, str(SUMMARY)), indent=1, sort_keys=True) + "\n")
+    return PROVENANCE
 
 
 @task(name="report")
@@ -110,6 +114,6 @@ def report_stage(params: Params) -> dict:
         summary = TABLES / "README.md"
         write_file(summary, intro + "\n".join([*(t.markdown() for t in tables), report.ignored_note(evaluations.ignored)]))
         mlflow.log_artifacts(str(TABLES), "tables")
-        for path in write_summary(params, evaluations.runs):
+        for path in [*write_summary(params, evaluations.runs), write_provenance(params)]:
             mlflow.log_artifact(str(path), "summary")
         return {"tables": [t.name for t in tables], "not_read": sorted(evaluations.ignored)}

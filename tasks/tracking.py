@@ -23,8 +23,10 @@ from gift_core.atomic import write_file
 from gift_core.config import Params
 
 PARENT_ENV = "GIFT_MLFLOW_PARENT_RUN"
-# tags that are also params, so the compare view can plot and group by them
-AXES = ("backbone", "variant", "benchmark", "goal_source", "uses_goal")
+# Tags that are also params, so the compare view can plot and group by them. One vocabulary with the
+# Prefect tags (tasks/stage_flows.py): goal_source / goal_seed (the goals a run reads or makes), data_seed
+# (the demonstrations' seed), eval_seeds (`evaluation` or `validation`: the rollout seed range).
+AXES = ("backbone", "variant", "benchmark", "goal_source", "goal_seed", "eval_seeds", "uses_goal")
 
 
 def git_commit() -> str:
@@ -33,6 +35,30 @@ def git_commit() -> str:
                               check=True).stdout.strip()
     except (subprocess.CalledProcessError, FileNotFoundError):
         return "unknown"
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux /proc/cpuinfo), else what the platform says."""
+    import platform
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def provenance(params: Params, results: str) -> dict:
+    """Where a result came from: the commit (`+dirty` if a tracked file other than the pipeline's own
+    records, `results` and dvc.lock, differs from it), the CPU, its cores and the profile."""
+    commit = git_commit()
+    changed = commit != "unknown" and subprocess.run(
+        ["git", "diff", "--quiet", "HEAD", "--", ".", f":(exclude){results}", ":(exclude)dvc.lock"],
+        capture_output=True).returncode != 0
+    return {"git_commit": commit[:12] + ("+dirty" if changed else ""), "cpu": cpu_model(),
+            "cores": os.cpu_count(), "profile": params.profile}
 
 
 def dvc_lock_hash() -> str:
@@ -151,7 +177,7 @@ def pipeline_run(params: Params, name: str, settings: dict | None = None):
 
 def write_metrics(path: Path, metrics: dict, log: bool = True) -> None:
     """Write a DVC metrics file atomically and log its numeric leaves to the active MLflow run, except
-    those the run has as params (seed, trials_per_task: settings, not results)."""
+    those the run has as params (goal_seed, trials_per_task: settings, not results)."""
     write_file(path, json.dumps(metrics, indent=1, sort_keys=True))
     if log and mlflow.active_run():
         flat = _flatten("", metrics, {})
