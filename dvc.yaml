@@ -206,6 +206,7 @@ stages:
       - gift_core/features.py
       - gift_core/injection.py
       - gift_core/policies
+      - gift_core/hardware.py
       - gift_core/train.py
       - lerobot_policy_gift
       - tasks/features.py
@@ -237,6 +238,7 @@ stages:
       - gift_core/features.py
       - gift_core/injection.py
       - gift_core/policies
+      - gift_core/hardware.py
       - gift_core/train.py
       - lerobot_policy_gift
       - tasks/features.py
@@ -265,6 +267,7 @@ stages:
         - gift_core/features.py
         - gift_core/injection.py
         - gift_core/policies
+        - gift_core/hardware.py
         - gift_core/train.py
         - lerobot_policy_gift
         - tasks/features.py
@@ -355,6 +358,7 @@ stages:
       - gift_core/goal_info.py
       - gift_core/injection.py
       - gift_core/policies
+      - gift_core/hardware.py
       - gift_core/train.py
       - lerobot_policy_gift
       - tasks/goal_info.py

@@ -52,6 +52,11 @@ def registered(kind: str):
 
 
 Setting = registered("setting")
+
+
+def setting_initials(setting: str) -> str:
+    """The short name of a setting in tables and metric names: visual_matching -> VM."""
+    return "".join(word[0] for word in setting.split("_")).upper()
 GoalSource = registered("goal source")
 
 

@@ -18,6 +18,7 @@ import matplotlib
 import numpy as np
 
 from gift_core import stats
+from gift_core.config import setting_initials
 from gift_core.atomic import write_file
 from gift_core.stats import Interval
 
@@ -177,7 +178,7 @@ def main_results(runs: dict, backbones: list[str], policies: list[str], benchmar
     header = ["Setting", "Method", *tasks, "Avg."]
     rows, chart = [], {}
     for setting in settings:
-        panels = [f"{_abbrev(setting)} {t}" for t in tasks + ["Avg."]]
+        panels = [f"{setting_initials(setting)} {t}" for t in tasks + ["Avg."]]
         for backbone in backbones:
             found = {}
             for policy in policies:
@@ -188,7 +189,7 @@ def main_results(runs: dict, backbones: list[str], policies: list[str], benchmar
                     series = _series(policy, goals)
                     found[series] = m
                     values = success_values(m, setting, tasks)
-                    rows.append([_abbrev(setting), backbone if policy == "base" else f"{backbone}+{series}",
+                    rows.append([setting_initials(setting), backbone if policy == "base" else f"{backbone}+{series}",
                                  *map(cell, values)])
                     _chart_row(chart, panels, backbone, series, values)
             for goals in gift_sources:
@@ -196,7 +197,7 @@ def main_results(runs: dict, backbones: list[str], policies: list[str], benchmar
                     gift, reference = _series("gift", goals), _series(other, goals)
                     if gift in found and reference in found:
                         diff = difference_values(found[gift], found[reference], setting, tasks)
-                        rows.append([_abbrev(setting), f"Δ {backbone}: {gift} − {reference}",
+                        rows.append([setting_initials(setting), f"Δ {backbone}: {gift} − {reference}",
                                      *(cell(v, signed=True) for v in diff)])
     title = f"Main results on {benchmark}: success rate (%) per task (`{source}` goals, goal seed {seed})"
     note = INTERVAL_NOTE + " GIFT with GT goals is the upper bound of GIFT with the editor's goals."
@@ -208,10 +209,6 @@ def _series(policy: str, source: str) -> str:
     if policy == "gift":
         return {"ours": "GIFT (editor goals)", "gt": "GIFT (GT goals)"}.get(source, f"GIFT ({source} goals)")
     return {"base": "base", "baseline": "fine-tune, no goal"}.get(policy, policy)
-
-
-def _abbrev(setting: str) -> str:
-    return "VM" if setting == "visual_matching" else "VA"
 
 
 def _variant_table(name: str, title: str, runs: dict, rows_spec: list[tuple[str, ...]], backbone: str,

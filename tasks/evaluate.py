@@ -17,7 +17,7 @@ from prefect.cache_policies import NO_CACHE
 
 from gift_core import evaluate as rollouts
 from gift_core import paths
-from gift_core.config import Params, benchmark_spec
+from gift_core.config import Params, benchmark_spec, setting_initials
 from gift_core.goals import load_goals
 from tasks.runners import task_runner
 from tasks.tracking import stage_run, write_metrics
@@ -98,14 +98,10 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
         return {s: m["success_mean"] for s, m in metrics["settings"].items()}
 
 
-def initials(setting: str) -> str:
-    return "".join(word[0] for word in setting.split("_")).upper()   # visual_matching -> VM
-
-
 def headline_metrics(settings: dict[str, dict]) -> dict[str, float]:
     """The few numbers a compare view needs, named to sort first: the success mean in each setting
     (`success/VM`, `success/VA`) and over the settings (`success/mean`). Per task: `per_task.json`."""
-    rates = {f"success/{initials(setting)}": m["success_mean"] for setting, m in settings.items()}
+    rates = {f"success/{setting_initials(setting)}": m["success_mean"] for setting, m in settings.items()}
     return {**rates, "success/mean": sum(rates.values()) / len(rates)}
 
 

@@ -10,8 +10,7 @@ from prefect import task
 
 from gift_core import paths, report
 from gift_core.atomic import write_file
-from gift_core.config import Params
-from tasks.evaluate import initials
+from gift_core.config import Params, setting_initials
 from tasks.tracking import provenance, stage_run
 
 TABLES = paths.REPORTS / "tables"
@@ -76,7 +75,7 @@ def write_summary(params: Params, runs: dict) -> list[Path]:
     written = []
     for benchmark in params.evaluate.benchmarks:
         for backbone in params.backbones:
-            summary = {policy: {initials(setting): round(m["success_mean"], 4)
+            summary = {policy: {setting_initials(setting): round(m["success_mean"], 4)
                                 for setting in params.settings_of(benchmark)
                                 if (m := report.find_run(runs, backbone, policy, benchmark, setting, source, seed))}
                        for policy in params.evaluate.policies}

@@ -12,6 +12,7 @@ import pytest
 import yaml
 
 from gift_core import report, stats
+from gift_core.config import setting_initials
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -216,7 +217,7 @@ def test_every_row_reads_the_exact_run_of_the_current_stages(tmp_path, monkeypat
     assert "`ours` goals, goal seed 42" in main.title
     expected = {"mini-cogact": now["base"], "mini-cogact+GIFT (editor goals)": now["gift"]}
     for setting in SETTINGS:
-        rows = {row[1]: row[2:] for row in main.rows if row[0] == report._abbrev(setting)}
+        rows = {row[1]: row[2:] for row in main.rows if row[0] == setting_initials(setting)}
         missing = ["mini-cogact+fine-tune, no goal", "Δ mini-cogact: GIFT (editor goals) − fine-tune, no goal"]
         assert set(rows) == {*expected, *missing, "Δ mini-cogact: GIFT (editor goals) − base"}, rows   # no GT row
         assert all(rows[label] == ["n/a"] * 5 for label in missing), rows
