@@ -12,10 +12,10 @@ from gift_core.sim.registry import get_benchmark, make_env
 from gift_core.sim.rollout import run_expert
 from gift_core.sim.tabletop import TabletopEnv
 from gift_core.sim.tabletop.env import MAX_EPISODE_STEPS, POS_SCALE, ROT_SCALE, STATE_DIM
-from gift_core.sim.tabletop.expert import WaypointExpert, plan
-from gift_core.sim.tabletop.tasks import SUCCESS
+from gift_core.sim.tabletop.expert import WaypointExpert, make_expert, plan
+from gift_core.sim.tabletop.tasks import CANDIDATES, SUCCESS, goal_positions, goal_sources_for
 
-FAMILIES = ["pick", "move_near", "drawer", "put_in_drawer", "stack", "put_on", "put_in_basket"]
+FAMILIES = ["pick", "move_near", "drawer", "put_in_drawer", "stack", "put_on", "put_in_basket", "place_at_goal"]
 
 
 def frames_after(setting: str, seed: int, actions: np.ndarray) -> tuple[list[bytes], list[bytes], str]:
@@ -114,7 +114,7 @@ def test_instructions_name_the_scenes_objects(family):
         for seed in range(8):
             _, info = env.reset(seed=seed)
             task = env.task
-            assert len(set(task.names.values())) == len(task.names) >= (1 if family == "pick" else 2)
+            assert len(set(task.names.values())) == len(task.names) >= (1 if family in ("pick", "place_at_goal") else 2)
             if task.target:
                 assert task.names[task.target] in info["instruction"]
             if family in ("drawer", "put_in_drawer"):
@@ -211,3 +211,30 @@ def test_experts_succeed_95_percent_on_every_family(setting):
         rate, longest = expert_success_rate(family, setting, range(100, 120))
         assert rate >= 0.95, f"{family}/{setting}: expert success {rate:.2f}"
         assert longest <= 100, f"{family}/{setting}: an expert episode took {longest} steps"
+
+
+def test_place_at_goal_only_the_goal_names_the_pad():
+    """The goal-specified family: the expert that knows the target pad succeeds on >= 95% of seeds, one that
+    guesses a random pad about 1 / CANDIDATES of the time, and the instruction never names the pad."""
+    env, guesses = TabletopEnv("place_at_goal"), np.random.default_rng(0)
+    try:
+        informed = guessing = 0
+        seeds = range(300, 324)
+        for seed in seeds:
+            for pad in (None, f"marker{guesses.integers(CANDIDATES)}"):
+                obs, info = env.reset(seed=seed)
+                assert "marker" not in info["instruction"] and env.task.names[env.task.target] in info["instruction"]
+                expert = make_expert(env, pad)
+                success = any(env.simulate(expert(obs)) for _ in range(80))
+                if pad is None:
+                    informed += success
+                    assert not success or np.linalg.norm(env.object_pos("cube0")[:2] - goal_positions(env)["cube0"]) < 0.035
+                else:
+                    guessing += success
+                    assert success == (pad == env.task.reference)   # success needs the right pad
+        assert informed / len(seeds) >= 0.95
+        assert 0.15 <= guessing / len(seeds) <= 0.55                # 1/3 expected; a binomial 99% band at 24
+        assert goal_sources_for("place_at_goal", ["gt", "ours", "turbo", "susie", "degraded"]) == ["gt", "degraded"]
+        assert goal_sources_for("stack", ["gt", "ours"]) == ["gt", "ours"]
+    finally:
+        env.close()

@@ -1,4 +1,5 @@
-"""The project's own MuJoCo tabletop benchmark: seven SIMPLER / LIBERO-like task families.
+"""The project's own MuJoCo tabletop benchmark: seven SIMPLER / LIBERO-like task families and a
+goal-specified one (place_at_goal: the goal image, not the instruction, says which pad; tasks.py).
 
 Scene: a table (top at z = 0) seen by a fixed oblique third-person camera ("front", from the
 front and above) and, optionally, a wrist camera. A parallel gripper (a free body welded to a

@@ -27,7 +27,7 @@ STATE_HIGH = (0.5, 0.5, 0.5, np.pi, np.pi, np.pi, 2 * scene.FINGER_OPEN + 0.01)
 LEASH = 0.04                 # the mocap target never runs further than this ahead of the hand
 
 FOOTPRINT = {"cube": 0.029, "can": scene.CAN_RADIUS, "plate": scene.PLATE_RADIUS, "towel": 0.092,
-             "basket": 0.106, "ball": 0.022, "bottle": 0.018}
+             "basket": 0.106, "ball": 0.022, "bottle": 0.018, "marker": scene.MARKER_RADIUS}
 CLEARANCE = 0.035            # free space between footprints, room for the open fingers
 OPEN_REGION = ((-0.22, 0.22), (-0.2, 0.16))
 CABINET_REGION = ((-0.22, 0.22), (-0.26, -0.14))
@@ -258,7 +258,8 @@ class TabletopEnv(gym.Env):
     def _place_scene(self, rng: np.random.Generator, look: np.random.Generator) -> None:
         """Fixtures and objects on jittered slots; (variant) distractors anywhere free in the region."""
         layout = self.family.layout
-        items = [name for name in ("basket", "towel", "plate") if getattr(layout, name)] + list(layout.objects)
+        fixtures = [name for name in ("basket", "towel", "plate") if getattr(layout, name)] + list(layout.marker_names)
+        items = fixtures + list(layout.objects)
         region, slots = (CABINET_REGION, CABINET_SLOTS) if layout.cabinet else (OPEN_REGION, OPEN_SLOTS)
         radii = [FOOTPRINT[shape_of(name)] for name in items]
         positions = sample_slots(radii, slots, rng)
@@ -268,7 +269,7 @@ class TabletopEnv(gym.Env):
         distractors = [d for d in scene.DISTRACTORS if self.variant and look.random() < 0.7]
         extra = sample_positions([FOOTPRINT[d] for d in distractors], region, look, list(zip(positions, radii)))
         for name, xy, yaw in zip(items + distractors, positions + extra, yaws + [0.0] * len(extra)):
-            if name in ("basket", "towel", "plate"):
+            if name in fixtures:
                 self.model.body_pos[self.model.body(name).id] = (*xy, 0.0)
             else:
                 self._set_free_joint(name, (*xy, self.rest_height(name)), quat_from_rpy(np.array([0.0, 0.0, yaw])))

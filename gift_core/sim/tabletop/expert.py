@@ -131,8 +131,8 @@ def _near_spot(env: TabletopEnv, slot: str, reference: str) -> np.ndarray:
     return np.r_[ref[:2] + [NEAR_OFFSET, 0], env.rest_height(slot) + 0.003]
 
 
-def plan(env: TabletopEnv) -> list[Waypoint]:
-    """The waypoints of the current episode's task."""
+def plan(env: TabletopEnv, pad: str | None = None) -> list[Waypoint]:
+    """The waypoints of the current episode's task; place_at_goal: to `pad` instead of the target, if given."""
     task = env.task
     half = scene.OBJECT_HALF_HEIGHT[shape_of(task.target)] if task.target else 0.0
     if task.family == "drawer":
@@ -149,6 +149,8 @@ def plan(env: TabletopEnv) -> list[Waypoint]:
     elif task.family == "put_on":
         top = 2 * (scene.PLATE_HALF if task.reference == "plate" else scene.TOWEL_THICK)
         dest = _at(env.fixture_pos(task.reference) + [0, 0, top + half + 0.004])
+    elif task.family == "place_at_goal":
+        dest = _at(np.r_[env.fixture_pos(pad or task.reference)[:2], half + 0.004])
     elif task.family == "put_in_basket":
         dest = _at(env.fixture_pos("basket") + [0, 0, scene.BASKET_FLOOR + half + 0.01])
     elif task.family == "put_in_drawer":
@@ -163,8 +165,9 @@ def plan(env: TabletopEnv) -> list[Waypoint]:
     return grasp(env, task.target) + place(env, task.target, dest, yaw)
 
 
-def make_expert(env: TabletopEnv) -> WaypointExpert:
-    """The scripted expert of the episode `env` was just reset to."""
+def make_expert(env: TabletopEnv, pad: str | None = None) -> WaypointExpert:
+    """The scripted expert of the episode `env` was just reset to. place_at_goal: `pad` sends it to that
+    candidate instead of the target (a goal-blind expert that guesses)."""
     if env.task is None:
         raise ValueError("reset the environment before asking for its expert")
-    return WaypointExpert(env, plan(env))
+    return WaypointExpert(env, plan(env, pad))

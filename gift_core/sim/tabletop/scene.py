@@ -25,6 +25,9 @@ PLATE_RADIUS, PLATE_HALF = 0.06, 0.004
 TOWEL_HALF, TOWEL_THICK = 0.065, 0.003
 BASKET_HALF, BASKET_WALL, BASKET_HEIGHT = 0.075, 0.005, 0.06
 BASKET_FLOOR = 0.006         # top of the basket floor
+# Candidate places of the goal-specified family: flat identical pads on the table, no collisions.
+MARKER_RADIUS, MARKER_HALF = 0.035, 0.001
+MARKER_RGBA = (0.95, 0.95, 0.92, 1.0)
 
 # Cabinet with two side-by-side drawers that slide towards the camera (-y).
 CABINET_Y, CABINET_HALF_Y, CABINET_HALF_X = 0.18, 0.08, 0.18
@@ -64,6 +67,11 @@ class SceneLayout:
     towel: bool = False
     basket: bool = False
     cabinet: bool = False
+    markers: int = 0                  # identical candidate pads ("marker0", ...): the goal image says which
+
+    @property
+    def marker_names(self) -> tuple[str, ...]:
+        return tuple(f"marker{i}" for i in range(self.markers))
 
 
 def shape_of(slot: str) -> str:
@@ -154,6 +162,10 @@ def build_scene_xml(layout: SceneLayout, variant: bool, image_size: int) -> str:
     if layout.towel:
         bodies.append(f'<body name="towel" childclass="fixture"><geom name="towel" type="box" '
                       f'size="{TOWEL_HALF} {TOWEL_HALF} {TOWEL_THICK}" pos="0 0 {TOWEL_THICK}" material="towel"/></body>')
+    for name in layout.marker_names:
+        bodies.append(f'<body name="{name}" childclass="fixture"><geom name="{name}" type="cylinder" '
+                      f'size="{MARKER_RADIUS} {MARKER_HALF}" pos="0 0 {MARKER_HALF}" rgba="{_fmt(MARKER_RGBA)}" '
+                      'contype="0" conaffinity="0"/></body>')
     if layout.basket:
         bodies.append(_basket_xml())
     if layout.cabinet:

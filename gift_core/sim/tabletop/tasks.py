@@ -1,4 +1,10 @@
-"""The seven task families: scene layout, instruction templates, episode sampling and success."""
+"""The task families: scene layout, instruction templates, episode sampling and success.
+
+Seven are instruction-complete (the instruction names the target). place_at_goal is goal-specified, the
+positive control of goal conditioning (as CALVIN's and OGBench's goal-conditioned tasks): the scene holds one
+cube and CANDIDATES identical pads, the instruction names the cube but not the pad, and only the goal image
+(the cube resting on one pad) says which. A policy that ignores its goal can do no better than 1 / CANDIDATES.
+"""
 
 from __future__ import annotations
 
@@ -19,6 +25,7 @@ ONE = ("cube0",)
 CUBE_AND_CAN = ("cube0", "can0")
 TWO_CUBES = ("cube0", "cube1")
 THREE = ("cube0", "cube1", "can0")
+CANDIDATES = 3               # place_at_goal's pads
 
 
 @dataclass(frozen=True)
@@ -43,7 +50,22 @@ FAMILIES: dict[str, Family] = {f.name: f for f in [
            ("put the {x} on the {y}", "place the {x} onto the {y}", "move the {x} onto the {y}")),
     Family("put_in_basket", SceneLayout(THREE, basket=True),
            ("put the {x} in the basket", "drop the {x} into the basket", "place the {x} inside the basket")),
+    Family("place_at_goal", SceneLayout(ONE, markers=CANDIDATES),
+           ("put the {x} where the goal image shows it", "move the {x} to the pad of the goal image",
+            "place the {x} on the pad it rests on in the goal")),
 ]}
+
+# Families whose target only the goal image names. Goal sources that edit from the instruction alone (ours,
+# turbo, susie) cannot know it: their goal-source table holds gt and degraded only.
+GOAL_SPECIFIED = ("place_at_goal",)
+INSTRUCTION_ONLY_SOURCES = ("ours", "turbo", "susie")
+
+
+def goal_sources_for(family: str, sources: list[str]) -> list[str]:
+    """The goal sources that can know `family`'s target: all for an instruction-complete family."""
+    if family in GOAL_SPECIFIED:
+        return [s for s in sources if s not in INSTRUCTION_ONLY_SOURCES]
+    return list(sources)
 
 
 @dataclass
@@ -73,7 +95,10 @@ def sample_task(family: Family, colors: dict[str, str], rng: np.random.Generator
     order = rng.permutation(len(slots))
     x, y = slots[order[0]], slots[order[-1]]      # y (the reference) is only read when the scene has two
     task = TaskInstance(family.name, "", target=x, names=names)
-    if family.name in ("move_near", "stack"):
+    if family.name == "place_at_goal":
+        task.reference = family.layout.marker_names[rng.integers(len(family.layout.marker_names))]
+        task.instruction = template.format(x=names[x])
+    elif family.name in ("move_near", "stack"):
         task.reference = y
         task.instruction = template.format(x=names[x], y=names[y])
     elif family.name == "put_on":
@@ -138,6 +163,26 @@ def _put_on(env: TabletopEnv, task: TaskInstance) -> bool:
     return inside and low and _placed(env, task.target)
 
 
+def _place_at_goal(env: TabletopEnv, task: TaskInstance) -> bool:
+    x, pad = env.object_pos(task.target), env.fixture_pos(task.reference)
+    on_pad = np.linalg.norm(x[:2] - pad[:2]) < scene.MARKER_RADIUS
+    return on_pad and abs(x[2] - env.rest_height(task.target)) < 0.01 and _placed(env, task.target)
+
+
+def goal_positions(env: TabletopEnv) -> dict[str, np.ndarray]:
+    """Where the current task wants each object it moves (xy, world frame), where one place says it: the pad
+    (place_at_goal), the plate or towel (put_on), the other cube (stack), the basket; {} otherwise. With
+    TaskInstance.names (slot -> "red cube") and scene.COLORS this locates each object in the goal image."""
+    task = env.task
+    if task.family in ("place_at_goal", "put_on"):
+        return {task.target: env.fixture_pos(task.reference)[:2]}
+    if task.family == "stack":
+        return {task.target: env.object_pos(task.reference)[:2]}
+    if task.family == "put_in_basket":
+        return {task.target: env.fixture_pos("basket")[:2]}
+    return {}
+
+
 def _put_in_basket(env: TabletopEnv, task: TaskInstance) -> bool:
     x, basket = env.object_pos(task.target), env.fixture_pos("basket")
     inside = bool(np.all(np.abs(x[:2] - basket[:2]) < scene.BASKET_HALF - scene.BASKET_WALL))
@@ -158,5 +203,5 @@ def _put_in_drawer(env: TabletopEnv, task: TaskInstance) -> bool:
 
 SUCCESS: dict[str, Callable[[TabletopEnv, TaskInstance], bool]] = {
     "pick": _pick, "move_near": _move_near, "drawer": _drawer, "put_in_drawer": _put_in_drawer,
-    "stack": _stack, "put_on": _put_on, "put_in_basket": _put_in_basket,
+    "stack": _stack, "put_on": _put_on, "put_in_basket": _put_in_basket, "place_at_goal": _place_at_goal,
 }
