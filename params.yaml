@@ -11,10 +11,12 @@ benchmarks:
   tabletop:                  # 4 of the 7 families, as SIMPLER's 4 tasks per robot (all 7: profiles/paper.yaml)
     task_families: [pick, move_near, drawer, stack]
     episodes_per_task: 30
+    held_out_per_task: 10    # recorded on top and held out: the goal-information set (within-task shuffles)
     demo_settings: {visual_matching: 0.5, variant_aggregation: 0.5}   # varied looks, as real datasets (docs/testbed.md)
   metaworld:
     task_families: [reach-v3, button-press-topdown-v3, drawer-open-v3, push-v3]
     episodes_per_task: 12
+    held_out_per_task: 10
     settings: [visual_matching]   # VM only, to keep make pipeline within the hour (MetaWorldEnv has VA too)
 
 dataset:                     # shared by every benchmark's demonstrations

@@ -28,6 +28,7 @@ REGISTRIES = {
     "injection": ("gift_core.injection", "INJECTIONS"),
     "backbone": ("gift_core.policies", "BACKBONES"),
     "mini family": ("gift_core.policies", "MINI_FAMILIES"),
+    "tabletop task family": ("gift_core.sim.tabletop.tasks", "FAMILIES"),
 }
 
 
@@ -78,6 +79,9 @@ class BenchmarkParams(Section):
 
     task_families: list[str] = Field(min_length=1)
     episodes_per_task: int = Field(ge=2)
+    # recorded on top of episodes_per_task and held out (the goal-information set, gift_core.goal_info);
+    # 0: the split holds out the 1 - dataset.train_fraction share of episodes_per_task instead
+    held_out_per_task: int = Field(default=0, ge=0)
     # evaluation settings for this benchmark (default: evaluate.settings)
     settings: list[Setting] | None = Field(default=None, min_length=1)
     # share of the demos recorded in each look (default: all in dataset.setting)
@@ -250,6 +254,12 @@ class Params(Section):
         unknown = [b for b in self.benchmarks if b not in BENCHMARKS]
         if unknown:
             raise ValueError(f"benchmarks: unknown benchmark(s) {unknown}; valid: {sorted(BENCHMARKS)}")
+        for name, spec in self.benchmarks.items():   # benchmarks whose task names load without a simulator
+            if f"{name} task family" in REGISTRIES:
+                try:
+                    check_registered(f"{name} task family", spec.task_families)
+                except ValueError as error:
+                    raise ValueError(f"benchmarks.{name}.task_families: {error}") from None
         try:
             check_registered("backbone", list(self.backbones))
         except ValueError as error:

@@ -5,6 +5,9 @@ Every frame's action chunk is predicted three times, with three goals:
   shuffled  F_g = the last frame of another held-out episode of the same task (of any task when the task
             has one held-out episode only);
   no_info   F_g = F_t (no goal information; GIFT's semantic contrast F_g - F_t is then 0).
+The goal-information ratio is shuffled / true (frame-weighted), with a 95% bootstrap interval over episodes
+resampled within task (gift_core.stats.ratio_interval), over all episodes and per task; a within-task
+shuffle needs at least two held-out episodes per task (benchmarks.<name>.held_out_per_task holds ten).
 The error is the L1 distance to the demonstrated chunk in the policy's normalised action space ([-1, 1]),
 beside the training loss. Diffusion / flow noise comes from one fixed seed per condition over the same
 batches, so the three conditions are paired frame by frame. A policy that learned to read its goal has
@@ -24,6 +27,7 @@ import torch
 from gift_core.data.episodes import Episode
 from gift_core.features import FeatureCache
 from gift_core.policies import MiniVLA
+from gift_core.stats import ratio_interval
 from gift_core.train import FrameDataset
 
 CONDITIONS = ("true", "shuffled", "no_info")
@@ -75,7 +79,21 @@ def _summary(errors: dict, losses: dict, owner: torch.Tensor, tasks: list[str], 
         per_episode[condition] = torch.zeros(len(tasks)).index_add_(0, owner, errors[condition])   # sums; same lengths
     result["shuffled_worse_episodes"] = int((per_episode["shuffled"] > per_episode["true"]).sum())
     result["shuffled_within_task"] = all(tasks[p] == t and p != i for i, (t, p) in enumerate(zip(tasks, partners)))
+    result["ratios"] = ratios(per_episode, tasks)
+    result["per_task"] = {task: ratios({c: v[[i for i, t in enumerate(tasks) if t == task]] for c, v in
+                                        per_episode.items()}, [task] * tasks.count(task))
+                          for task in sorted(set(tasks))}
     return result
+
+
+def ratios(per_episode: dict, tasks: list[str]) -> dict:
+    """shuffled / true and no_info / true action error (frame-weighted), each with its 95% bootstrap interval
+    over episodes (resampled within task); per_episode: each condition's per-episode summed errors."""
+    out = {}
+    for condition in ("shuffled", "no_info"):
+        interval = ratio_interval(per_episode[condition].numpy(), per_episode["true"].numpy(), tasks)
+        out[f"{condition}_over_true"] = {"estimate": interval.estimate, "low": interval.low, "high": interval.high}
+    return out
 
 
 def goal_information(policy: MiniVLA, episodes: list[Episode], features: FeatureCache, seed: int = 0,

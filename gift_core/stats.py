@@ -136,3 +136,21 @@ def trials_needed(p_base: float, effect: float, correlation: float, tasks: int =
     var_a, var_b = p_a * (1 - p_a), p_base * (1 - p_base)
     var_d = var_a + var_b - 2 * correlation * math.sqrt(var_a * var_b)
     return math.ceil((Z95 + power_z) ** 2 * var_d / (tasks * effect * effect))
+
+
+def ratio_interval(numerator: np.ndarray, denominator: np.ndarray, strata: list[str],
+                   resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED) -> Interval:
+    """sum(numerator) / sum(denominator) over units (episodes), with a 95% bootstrap interval that resamples
+    units within each stratum (task) and applies one resample to both sums, so the pairing holds. The goal-
+    information ratio: per-episode summed errors with the shuffled goal over those with the true goal."""
+    numerator, denominator = np.asarray(numerator, float), np.asarray(denominator, float)
+    if numerator.shape != denominator.shape or len(numerator) != len(strata) or not len(strata):
+        raise ValueError(f"ratio_interval: {numerator.shape}, {denominator.shape} and {len(strata)} strata differ")
+    rng = np.random.default_rng(seed)
+    top, bottom = np.zeros(resamples), np.zeros(resamples)
+    for stratum in sorted(set(strata)):
+        members = np.flatnonzero(np.asarray(strata) == stratum)
+        picked = members[rng.integers(0, len(members), size=(resamples, len(members)))]
+        top += numerator[picked].sum(axis=1)
+        bottom += denominator[picked].sum(axis=1)
+    return percentile_interval(numerator.sum() / denominator.sum(), top / bottom)

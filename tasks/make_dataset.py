@@ -20,7 +20,7 @@ def make_dataset(params: Params, benchmark: str) -> dict:
     with stage_run(params, "make_dataset", f"make_dataset-{benchmark}", tags={"benchmark": benchmark},
                    log_params={**spec.model_dump(), **families.model_dump()}):
         episodes = record_demos(benchmark, families.task_families, setting=params.demo_settings_of(benchmark),
-                                episodes_per_task=families.episodes_per_task, image_size=spec.image_size,
+                                episodes_per_task=families.episodes_per_task + families.held_out_per_task, image_size=spec.image_size,
                                 seed=spec.seed, wrist_camera=spec.wrist_camera,
                                 workers=params.evaluate.workers)
         lengths: dict[str, list[int]] = {}

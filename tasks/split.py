@@ -14,12 +14,12 @@ from tasks.tracking import stage_run, write_metrics
 @task(name="split", retries=0)
 def split(params: Params, benchmark: str) -> dict:
     spec = params.dataset
-    benchmark_spec(params, benchmark)
+    held_out = benchmark_spec(params, benchmark).held_out_per_task
     with stage_run(params, "split", f"split-{benchmark}", tags={"benchmark": benchmark}):
         episodes = load_episodes(paths.dataset_dir(benchmark))
         manifest = write_split(episodes, list(range(len(episodes))), paths.split_dir(benchmark),
                                dataset=str(paths.dataset_dir(benchmark)),
-                               train_fraction=spec.train_fraction, seed=spec.seed)
+                               train_fraction=spec.train_fraction, seed=spec.seed, held_out_per_task=held_out)
         metrics = {"train_episodes": len(manifest["train"]), "eval_episodes": len(manifest["eval"])}
         write_metrics(paths.metrics_path("split", benchmark), metrics)
         return metrics

@@ -104,6 +104,15 @@ def test_benchmark_names_are_checked():
         validate_params(raw)
 
 
+def test_tabletop_task_families_are_checked():
+    raw = deep_merge(RAW, {})
+    raw["benchmarks"]["tabletop"]["task_families"] = ["pick", "place_at_goal"]
+    assert validate_params(raw).benchmarks["tabletop"].task_families == ["pick", "place_at_goal"]
+    raw["benchmarks"]["tabletop"]["task_families"] = ["pick", "place_at_gaol"]
+    with pytest.raises(ConfigError, match=r"benchmarks\.tabletop\.task_families: .*\['place_at_gaol'\]"):
+        validate_params(raw)
+
+
 def test_every_stage_in_dvc_yaml_resolves_to_a_function():
     from tasks.cli import STAGES, stage_function
 

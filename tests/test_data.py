@@ -96,6 +96,15 @@ def test_split_is_deterministic_disjoint_and_stratified():
     assert split_episodes(tasks, 0.9, seed=4) != first
 
 
+def test_split_holds_out_a_fixed_number_per_task():
+    tasks = ["pick"] * 40 + ["stack"] * 40
+    parts = split_episodes(tasks, 0.9, seed=0, held_out_per_task=10)
+    assert [tasks[i] for i in parts["eval"]].count("pick") == [tasks[i] for i in parts["eval"]].count("stack") == 10
+    assert len(parts["train"]) == 60
+    with pytest.raises(ValueError, match="leaves none to train on"):
+        split_episodes(tasks, 0.9, seed=0, held_out_per_task=40)
+
+
 def test_split_writes_triples(tmp_path):
     episodes = _synthetic(["pick"] * 4 + ["stack"] * 3)
     manifest = write_split(episodes, list(range(7)), tmp_path / "split", dataset="x", train_fraction=0.7, seed=0)

@@ -71,3 +71,29 @@ def test_goal_information_separates_informed_from_shuffled_training(tmp_path):
 
 def test_shuffled_partners_stay_within_task():
     assert goal_info.shuffled_partners(["a", "b", "a", "a", "c"]) == [2, 2, 3, 0, 0]
+
+
+def test_ratio_interval_pairs_episodes_within_task():
+    from gift_core.stats import ratio_interval
+
+    rng = np.random.default_rng(0)
+    true = rng.uniform(1, 2, 40)
+    tasks = ["a"] * 20 + ["b"] * 20
+    reads = ratio_interval(1.5 * true + rng.normal(0, 0.05, 40), true, tasks)   # shuffled 1.5x worse
+    assert reads.estimate == pytest.approx(1.5, abs=0.03) and 1.4 < reads.low < reads.estimate < reads.high < 1.6
+    blind = ratio_interval(true + rng.normal(0, 0.3, 40), true, tasks)
+    assert blind.low < 1 < blind.high                    # no goal use: the interval holds 1
+    assert ratio_interval(true, true, tasks).low == pytest.approx(1.0)   # the pairing holds in every resample
+    with pytest.raises(ValueError, match="differ"):
+        ratio_interval(true, true, tasks[:-1])
+
+
+def test_summary_reports_ratio_intervals_overall_and_per_task():
+    owner = torch.tensor([0, 0, 1, 1, 2, 2, 3, 3])
+    true = torch.ones(8)
+    errors = {"true": true, "shuffled": 2 * true, "no_info": torch.tensor([1.0, 1, 1, 1, 3, 3, 3, 3])}
+    tasks = ["a", "a", "b", "b"]
+    result = goal_info._summary(errors, {}, owner, tasks, goal_info.shuffled_partners(tasks), "m")
+    assert result["shuffled_within_task"] and result["ratios"]["shuffled_over_true"]["estimate"] == pytest.approx(2)
+    assert result["per_task"]["a"]["no_info_over_true"]["estimate"] == pytest.approx(1)
+    assert result["per_task"]["b"]["no_info_over_true"] == {"estimate": 3.0, "low": 3.0, "high": 3.0}

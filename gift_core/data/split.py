@@ -13,8 +13,10 @@ from gift_core.data.episodes import Episode
 from gift_core.data.format import FRAMES_DIR, MANIFEST, TRIPLES
 
 
-def split_episodes(tasks: list[str], train_fraction: float, seed: int) -> dict[str, list[int]]:
-    """Split episode indices per task family; every family keeps at least one episode on each side."""
+def split_episodes(tasks: list[str], train_fraction: float, seed: int, held_out_per_task: int = 0) -> dict[str, list[int]]:
+    """Split episode indices per task family; every family keeps at least one episode on each side.
+    held_out_per_task > 0 holds out exactly that many of each family (the goal-information set) instead of
+    the 1 - train_fraction share."""
     rng = np.random.default_rng(seed)
     train, evaluation = [], []
     for family in sorted(set(tasks)):
@@ -22,18 +24,22 @@ def split_episodes(tasks: list[str], train_fraction: float, seed: int) -> dict[s
         if len(indices) < 2:
             raise ValueError(f"task family {family!r} has {len(indices)} episode(s); a split needs at least 2")
         rng.shuffle(indices)
-        n_eval = min(len(indices) - 1, max(1, round(len(indices) * (1.0 - train_fraction))))
+        if held_out_per_task >= len(indices):
+            raise ValueError(f"task family {family!r} has {len(indices)} episodes; holding out "
+                             f"{held_out_per_task} leaves none to train on")
+        n_eval = held_out_per_task or min(len(indices) - 1, max(1, round(len(indices) * (1.0 - train_fraction))))
         evaluation += indices[:n_eval].tolist()
         train += indices[n_eval:].tolist()
     return {"train": sorted(train), "eval": sorted(evaluation)}
 
 
 def write_split(episodes: list[Episode], indices: list[int], out_dir: Path, *, dataset: str,
-                train_fraction: float, seed: int) -> dict:
+                train_fraction: float, seed: int, held_out_per_task: int = 0) -> dict:
     """Write manifest.json, triples_{train,eval}.jsonl and the first/last frames, atomically as a folder."""
-    parts = split_episodes([e.task for e in episodes], train_fraction, seed)
+    parts = split_episodes([e.task for e in episodes], train_fraction, seed, held_out_per_task)
     by_position = {"train": set(parts["train"]), "eval": set(parts["eval"])}
-    manifest = {"dataset": dataset, "seed": seed, "train_fraction": train_fraction}
+    manifest = {"dataset": dataset, "seed": seed, "train_fraction": train_fraction,
+                "held_out_per_task": held_out_per_task}
     with replace_dir(Path(out_dir)) as partial:
         (partial / FRAMES_DIR).mkdir()
         for part, positions in by_position.items():
