@@ -79,6 +79,8 @@ def _summary(errors: dict, losses: dict, owner: torch.Tensor, tasks: list[str], 
         per_episode[condition] = torch.zeros(len(tasks)).index_add_(0, owner, errors[condition])   # sums; same lengths
     result["shuffled_worse_episodes"] = int((per_episode["shuffled"] > per_episode["true"]).sum())
     result["shuffled_within_task"] = all(tasks[p] == t and p != i for i, (t, p) in enumerate(zip(tasks, partners)))
+    result["episode_tasks"] = tasks
+    result["episode_errors"] = {c: [round(float(v), 6) for v in per_episode[c]] for c in CONDITIONS}   # summed
     result["ratios"] = ratios(per_episode, tasks)
     result["per_task"] = {task: ratios({c: v[[i for i, t in enumerate(tasks) if t == task]] for c, v in
                                         per_episode.items()}, [task] * tasks.count(task))

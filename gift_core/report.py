@@ -367,3 +367,28 @@ def bar_chart(table: Table, path: Path) -> Path | None:
 
 def _wrap(text: str, width: int) -> str:
     return "\n".join(textwrap.wrap(text, width))
+
+
+# Task groups of the goal-information summary: where only the goal image names the target, and where the
+# instruction leaves it open (which object moves, where the drawn target is) so a goal image shows it.
+GOAL_TASK_GROUPS = {"goal_specified": ("place_at_goal",),
+                    "goal_dependent": ("move_near", "stack", "reach-v3", "push-v3")}
+
+
+def goal_information_summary(result: dict) -> dict:
+    """Shuffled / true held-out action error of one goal_info policy result, with its 95% bootstrap interval
+    over episodes, for all its tasks and for each GOAL_TASK_GROUPS group it holds:
+    {"all": {"estimate", "low", "high", "episodes"}, "goal_specified": ...}."""
+    from gift_core.stats import ratio_interval
+
+    tasks = result["episode_tasks"]
+    shuffled, true = np.asarray(result["episode_errors"]["shuffled"]), np.asarray(result["episode_errors"]["true"])
+    groups = {"all": tasks, **GOAL_TASK_GROUPS}
+    out = {}
+    for group, members in groups.items():
+        keep = [i for i, t in enumerate(tasks) if t in members]
+        if keep:
+            interval = ratio_interval(shuffled[keep], true[keep], [tasks[i] for i in keep])
+            out[group] = {"estimate": round(interval.estimate, 4), "low": round(interval.low, 4),
+                          "high": round(interval.high, 4), "episodes": len(keep)}
+    return out

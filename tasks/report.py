@@ -54,7 +54,8 @@ def initials(setting: str) -> str:
 
 def write_summary(params: Params) -> list[Path]:
     """The headline numbers, one small file per benchmark and backbone: the main results' success mean of
-    each policy in each setting ({policy: {"VM": mean, "VA": mean}}), so `dvc metrics show` is a few short rows."""
+    each policy in each setting ({policy: {"VM": mean, "VA": mean}}), so `dvc metrics show` is a few short rows;
+    and the goal-information ratio ({"goal_information": {policy: {group: {estimate, low, high}}}})."""
     runs = report.load_evaluations(paths.METRICS / "evaluate")
     source, seed = params.evaluate.goal_source, params.goals.seed
     SUMMARY.mkdir(parents=True, exist_ok=True)
@@ -65,6 +66,11 @@ def write_summary(params: Params) -> list[Path]:
                                 for setting in params.settings_of(benchmark)
                                 if (key := (backbone, policy, benchmark, setting, source, seed)) in runs}
                        for policy in params.evaluate.policies}
+            info = paths.metrics_path("goal_info", f"{benchmark}-{backbone}")
+            if info.exists():   # shuffled / true held-out action error, per goal-using policy and task group
+                summary["goal_information"] = {policy: report.goal_information_summary(result) for policy, result
+                                               in json.loads(info.read_text())["policies"].items()
+                                               if "episode_errors" in result}
             path = SUMMARY / f"{benchmark}-{backbone}.json"
             write_file(path, json.dumps(summary, indent=1, sort_keys=True) + "\n")
             written.append(path)

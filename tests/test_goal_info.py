@@ -97,3 +97,17 @@ def test_summary_reports_ratio_intervals_overall_and_per_task():
     assert result["shuffled_within_task"] and result["ratios"]["shuffled_over_true"]["estimate"] == pytest.approx(2)
     assert result["per_task"]["a"]["no_info_over_true"]["estimate"] == pytest.approx(1)
     assert result["per_task"]["b"]["no_info_over_true"] == {"estimate": 3.0, "low": 3.0, "high": 3.0}
+
+
+def test_goal_information_summary_by_task_group():
+    from gift_core.report import goal_information_summary
+
+    tasks = ["place_at_goal"] * 2 + ["stack"] * 2 + ["pick"] * 2
+    owner = torch.arange(6).repeat_interleave(2)
+    shuffled = torch.tensor([3.0, 3, 3, 3, 1.5, 1.5, 1.5, 1.5, 1, 1, 1, 1])
+    errors = {"true": torch.ones(12), "shuffled": shuffled, "no_info": torch.ones(12)}
+    result = goal_info._summary(errors, {}, owner, tasks, goal_info.shuffled_partners(tasks), "m")
+    summary = goal_information_summary(result)
+    assert summary["goal_specified"] == {"estimate": 3.0, "low": 3.0, "high": 3.0, "episodes": 2}
+    assert summary["goal_dependent"]["estimate"] == 1.5 and summary["all"]["episodes"] == 6
+    assert summary["all"]["estimate"] == pytest.approx(11 / 6, abs=1e-4)

@@ -1,0 +1,237 @@
+"""The goal-reading diagnosis ladder (docs/goal-reading.md, issue #21) on one tabletop family.
+
+Rungs, each on the same demos (train), held-out demos (goal information) and validation seeds (200000+:
+goal information on their expert episodes, and closed-loop success with their GT goal images):
+  probe     ridge regression of the target place (xy) from F_t, F_g and F_g - F_t (the policies' stride-16
+            map), fitted on the train episodes, R^2 on held-out + validation;
+  oracle    a base policy whose state holds the target xy (the ceiling of knowing the goal);
+  scratch   a goal-conditioned policy (injector from the start), everything trained;
+  base      the no-goal base policy (the pretrain stage's recipe);
+  gift      GIFT as the paper specifies (Proj_g, injection, head trained) from base; and `baseline`, the
+            no-goal continuation at the same budget; `gift_all`: GIFT with everything trained (a lever).
+Goal information = shuffled / true held-out action error (gift_core.goal_info) with its bootstrap interval;
+the oracle's is the same with another episode's target in the state.
+
+    nice -n 10 python bench/goal_ladder.py --family place_at_goal --train 60 --steps 500 --out /tmp/ladder
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pickle
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gift_core import goal_info
+from gift_core.config import TrainParams, VariantParams
+from gift_core.data.record import record_demos
+from gift_core.evaluate import rollout_episodes
+from gift_core.features import encode_episodes, episode_arrays
+from gift_core.policies import load_policy, make_policy
+from gift_core.sim.base import EpisodeSpec
+from gift_core.sim.registry import make_env
+from gift_core.stats import ratio_interval, wilson
+from gift_core.train import FrameDataset, finetune, fit, pretrain
+
+GIFT = VariantParams(goal=True)
+BASELINE = VariantParams(goal=False)
+SEEDS = {"train": 0, "held_out": 50_000, "validation": 200_000}
+
+
+def cached(path: Path, make):
+    if path.exists():
+        return pickle.loads(path.read_bytes())
+    value = make()
+    path.write_bytes(pickle.dumps(value))
+    return value
+
+
+def targets(family: str, episodes) -> np.ndarray:
+    """Each episode's target place (xy), read from the scene of its seed (goal_positions)."""
+    from gift_core.sim.tabletop.tasks import goal_positions
+
+    env = make_env("tabletop", family, "visual_matching")
+    try:
+        out = []
+        for e in episodes:
+            env.reset(seed=e.seed)
+            (xy,) = goal_positions(env.unwrapped).values()
+            out.append(np.asarray(xy, np.float32))
+        return np.stack(out)
+    finally:
+        env.close()
+
+
+def ridge_r2(x_train, y_train, x_test, y_test, ridge: float = 1e3) -> float:
+    mean, std = x_train.mean(0), x_train.std(0) + 1e-6
+    x_train, x_test = (x_train - mean) / std, (x_test - mean) / std
+    alpha = np.linalg.solve(x_train @ x_train.T + ridge * np.eye(len(x_train)), y_train - y_train.mean(0))
+    predicted = x_test @ x_train.T @ alpha + y_train.mean(0)
+    return float(1 - ((predicted - y_test) ** 2).sum() / ((y_test - y_train.mean(0)) ** 2).sum())
+
+
+def with_target(episodes, xy: np.ndarray):
+    """The episodes with the target xy appended to every state (the oracle's input)."""
+    return [dataclasses.replace(e, states=np.concatenate([e.states, np.repeat(xy[i][None], len(e), 0)], 1))
+            for i, e in enumerate(episodes)]
+
+
+class TargetInState:
+    """Rollout wrapper: the oracle policy sees obs["state"] + the episode's target xy (by seed)."""
+
+    def __init__(self, policy, xy_of_seed: dict[int, np.ndarray]):
+        self.policy, self.xy_of_seed, self.xy = policy, xy_of_seed, []
+
+    def reset_episodes(self, instructions, goal_images, seeds):
+        self.xy = [self.xy_of_seed[s] for s in seeds]
+        self.policy.reset_episodes(instructions, [None] * len(seeds), seeds)
+
+    def act_batch(self, observations):
+        return self.policy.act_batch([None if o is None else {**o, "state": np.r_[o["state"], xy]}
+                                      for o, xy in zip(observations, self.xy)])
+
+    def reset_episode(self, instruction, goal_image=None, seed=0):
+        self.reset_episodes([instruction], [goal_image], [seed])
+
+    def act(self, obs):
+        return self.act_batch([obs])[0]
+
+    def needs_images(self):
+        return self.policy.needs_images()
+
+
+def oracle_information(policy, episodes, features, xy) -> dict:
+    """Shuffled / true action error of the oracle: another same-task episode's target in the state."""
+    partners = goal_info.shuffled_partners([e.task for e in episodes])
+    sums = {}
+    for name, order in (("true", list(range(len(episodes)))), ("shuffled", partners)):
+        data = FrameDataset(with_target(episodes, xy[order]), features, policy.config.chunk_size)
+        errors = goal_info._condition_errors(policy, data, data.goal_index, 0, 256)[0]
+        owner = torch.repeat_interleave(torch.arange(len(episodes)), features.episode_lengths)
+        sums[name] = torch.zeros(len(episodes)).index_add_(0, owner, errors).numpy()
+    interval = ratio_interval(sums["shuffled"], sums["true"], [e.task for e in episodes])
+    return {"true": float(sums["true"].sum()), "shuffled_over_true": dataclasses.asdict(interval)}
+
+
+def success(policy, family, validation, goals: list | None) -> dict:
+    specs = [EpisodeSpec("tabletop", family, "visual_matching", e.seed) for e in validation]
+    goal_map = None if goals is None else {s.key: g for s, g in zip(specs, goals)}
+    results, _ = rollout_episodes(policy, specs, goal_map, envs_per_worker=len(specs))
+    wins = sum(r.success for r in results)
+    return {"successes": wins, "trials": len(results), "wilson": dataclasses.asdict(wilson(wins, len(results)))}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--family", default="place_at_goal")
+    parser.add_argument("--backbone", default="mini-cogact")
+    parser.add_argument("--train", type=int, default=60)
+    parser.add_argument("--tune-train", type=int, default=0, help="fine-tune demos (default: --train); seeds 0.., "
+                        "a superset of the base's")
+    parser.add_argument("--held-out", type=int, default=12)
+    parser.add_argument("--trials", type=int, default=12)
+    parser.add_argument("--epochs", type=int, default=30)
+    parser.add_argument("--steps", type=int, default=500)
+    parser.add_argument("--rungs", default="probe,base,gift,baseline,gift_all,scratch,oracle")
+    parser.add_argument("--out", type=Path, default=Path("/tmp/ladder"))
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    tune_n = args.tune_train or args.train
+    out = args.out / f"{args.family}-{args.train}"
+    out.mkdir(parents=True, exist_ok=True)
+    rungs = args.rungs.split(",")
+    sizes = {"train": args.train, "held_out": args.held_out, "validation": args.trials}
+    if tune_n != args.train:
+        sizes["tune"] = tune_n
+        SEEDS["tune"] = SEEDS["train"]
+    sets = {name: cached(args.out / f"{args.family}-{name}-{n}.pkl",
+                         lambda name=name, n=n: list(record_demos("tabletop", [args.family], setting="visual_matching",
+                                                                  episodes_per_task=n, image_size=128,
+                                                                  seed=SEEDS[name])))
+            for name, n in sizes.items()}
+    features = {name: cached(args.out / f"{args.family}-{name}-{n}.features.pkl",
+                             lambda name=name: encode_episodes(sets[name])) for name, n in sizes.items()}
+    xy = {name: targets(args.family, episodes) for name, episodes in sets.items()}
+    report, started = {"args": {k: str(v) for k, v in vars(args).items()}}, time.perf_counter()
+
+    if "probe" in rungs:   # F_t is the first frame, F_g the last (the GT goal)
+        def maps(name):
+            f, c = features[name], features[name].image_features.float()
+            first, last = c[f.episode_starts].flatten(1).numpy(), c[[f.goal_frame(e) for e in range(len(f.episode_lengths))]].flatten(1).numpy()
+            return {"F_t": first, "F_g": last, "F_g - F_t": last - first}
+        train_maps = maps("train")
+        test_maps = {k: np.concatenate([maps("held_out")[k], maps("validation")[k]]) for k in train_maps}
+        y_test = np.concatenate([xy["held_out"], xy["validation"]])
+        report["probe_r2"] = {k: ridge_r2(train_maps[k], xy["train"], test_maps[k], y_test) for k in train_maps}
+        print("probe R^2", report["probe_r2"], flush=True)
+
+    train_params = TrainParams(epochs=args.epochs, batch_size=64, lr=3e-4, checkpoint_every=10**6)
+    tune = "tune" if "tune" in sets else "train"
+    tag = f"{tune_n}demos-{args.steps}"
+    tune_params = TrainParams(epochs=1, steps=args.steps, batch_size=32, lr=3e-4, checkpoint_every=10**6)
+    goal_images = [e.goal_image for e in sets["validation"]]
+    shuffled_goals = [goal_images[p] for p in goal_info.shuffled_partners([e.task for e in sets["validation"]])]
+
+    def info(policy):
+        return {split: {k: v for k, v in goal_info.goal_information(policy, sets[split], features[split]).items()
+                        if k in ("true", "shuffled", "no_info", "ratios", "episodes", "shuffled_within_task")}
+                for split in ("held_out", "validation")}
+
+    def record(name, result):
+        report[name] = result
+        print(name, json.dumps(result), f"[{time.perf_counter() - started:.0f} s]", flush=True)
+        (out / f"ladder-{tag}.json").write_text(json.dumps(report, indent=1))
+
+    need_base = {"base", "gift", "baseline", "gift_all"} & set(rungs)
+    if need_base:
+        if not (out / "base" / "train_log.json").exists():
+            pretrain(args.backbone, sets["train"], features["train"], train_params, out / "base", progress=False)
+        base = load_policy(out / "base")
+        record("base", {"success": success(base, args.family, sets["validation"], None)})
+    if "gift" in rungs:
+        gift_dir = out / f"gift-{tag}"
+        finetune(out / "base", GIFT, sets[tune], features[tune], tune_params, gift_dir, progress=False)
+        gift = load_policy(gift_dir)
+        record("gift", {"goal_information": info(gift),
+                        "success": success(gift, args.family, sets["validation"], goal_images),
+                        "success_shuffled_goal": success(gift, args.family, sets["validation"], shuffled_goals)})
+    if "baseline" in rungs:
+        finetune(out / "base", BASELINE, sets[tune], features[tune], tune_params, out / f"baseline-{tag}",
+                 progress=False)
+        record("baseline", {"success": success(load_policy(out / f"baseline-{tag}"), args.family,
+                                               sets["validation"], None)})
+    if "gift_all" in rungs:   # lever: what trains (everything, as a full fine-tune)
+        policy = load_policy(out / "base").with_goal_injection()
+        data = FrameDataset(sets[tune], features[tune], policy.config.chunk_size)
+        fit(policy, list(policy.parameters()), data, epochs=1, steps=args.steps, batch_size=32, lr=3e-4,
+            out_dir=out / f"gift_all-{tag}", use_goals=True, checkpoint_every=10**6)
+        record("gift_all", {"goal_information": info(policy),
+                            "success": success(policy, args.family, sets["validation"], goal_images)})
+    if "scratch" in rungs:    # goal-conditioned from the start, everything trained, the pretrain budget
+        torch.manual_seed(0)
+        states, actions = episode_arrays(sets["train"])
+        policy = make_policy(args.backbone, state_dim=states.shape[1])
+        policy.set_normalization(states, actions)
+        policy = policy.with_goal_injection()
+        data = FrameDataset(sets["train"], features["train"], policy.config.chunk_size)
+        fit(policy, list(policy.parameters()), data, epochs=args.epochs, batch_size=64, lr=3e-4,
+            out_dir=out / "scratch", use_goals=True, checkpoint_every=10**6)
+        record("scratch", {"goal_information": info(policy),
+                           "success": success(policy, args.family, sets["validation"], goal_images)})
+    if "oracle" in rungs:     # target xy in the state, no goal image
+        oracle_train = with_target(sets["train"], xy["train"])
+        pretrain(args.backbone, oracle_train, features["train"], train_params, out / "oracle", progress=False)
+        oracle = load_policy(out / "oracle")
+        xy_of_seed = {e.seed: xy["validation"][i] for i, e in enumerate(sets["validation"])}
+        record("oracle", {"goal_information": {split: oracle_information(oracle, sets[split], features[split], xy[split])
+                                               for split in ("held_out", "validation")},
+                          "success": success(TargetInState(oracle, xy_of_seed), args.family, sets["validation"], None)})
+
+
+if __name__ == "__main__":
+    main()
