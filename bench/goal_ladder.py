@@ -118,7 +118,9 @@ def oracle_information(policy, episodes, features, xy) -> dict:
     return {"true": float(sums["true"].sum()), "shuffled_over_true": dataclasses.asdict(interval)}
 
 
-def success(policy, family, validation, goals: list | None) -> dict:
+def success(policy, family, validation, goals: list | None, run: bool = True) -> dict:
+    if not run:
+        return {"successes": None, "trials": 0}
     specs = [EpisodeSpec("tabletop", family, "visual_matching", e.seed) for e in validation]
     goal_map = None if goals is None else {s.key: g for s, g in zip(specs, goals)}
     results, _ = rollout_episodes(policy, specs, goal_map, envs_per_worker=len(specs))
@@ -135,6 +137,8 @@ def main() -> None:
                         "a superset of the base's")
     parser.add_argument("--held-out", type=int, default=12)
     parser.add_argument("--trials", type=int, default=12)
+    parser.add_argument("--no-success", dest="trials_success", action="store_false",
+                        help="goal information only: no closed-loop rollouts (the costly part)")
     parser.add_argument("--epochs", type=int, default=30)
     parser.add_argument("--steps", type=int, default=500)
     parser.add_argument("--rungs", default="probe,base,gift,baseline,gift_all,scratch,oracle")
@@ -170,10 +174,10 @@ def main() -> None:
         report["probe_r2"] = {k: ridge_r2(train_maps[k], xy["train"], test_maps[k], y_test) for k in train_maps}
         print("probe R^2", report["probe_r2"], flush=True)
 
-    train_params = TrainParams(epochs=args.epochs, batch_size=64, lr=3e-4, checkpoint_every=10**6)
+    train_params = TrainParams(epochs=args.epochs, batch_size=64, lr=3e-4, checkpoint_every=100)
     tune = "tune" if "tune" in sets else "train"
-    tag = f"{tune_n}demos-{args.steps}"
-    tune_params = TrainParams(epochs=1, steps=args.steps, batch_size=32, lr=3e-4, checkpoint_every=10**6)
+    tag = f"e{args.epochs}-{tune_n}demos-{args.steps}"
+    tune_params = TrainParams(epochs=1, steps=args.steps, batch_size=32, lr=3e-4, checkpoint_every=100)
     goal_images = [e.goal_image for e in sets["validation"]]
     shuffled_goals = [goal_images[p] for p in goal_info.shuffled_partners([e.task for e in sets["validation"]])]
 
@@ -189,29 +193,30 @@ def main() -> None:
 
     need_base = {"base", "gift", "baseline", "gift_all"} & set(rungs)
     if need_base:
-        if not (out / "base" / "train_log.json").exists():
-            pretrain(args.backbone, sets["train"], features["train"], train_params, out / "base", progress=False)
-        base = load_policy(out / "base")
-        record("base", {"success": success(base, args.family, sets["validation"], None)})
+        if not (out / f"base-e{args.epochs}" / "train_log.json").exists():
+            pretrain(args.backbone, sets["train"], features["train"], train_params, out / f"base-e{args.epochs}", progress=False)
+        base = load_policy(out / f"base-e{args.epochs}")
+        if "base" in rungs and args.trials_success:
+            record("base", {"success": success(base, args.family, sets["validation"], None, args.trials_success)})
     if "gift" in rungs:
         gift_dir = out / f"gift-{tag}"
-        finetune(out / "base", GIFT, sets[tune], features[tune], tune_params, gift_dir, progress=False)
+        finetune(out / f"base-e{args.epochs}", GIFT, sets[tune], features[tune], tune_params, gift_dir, progress=False)
         gift = load_policy(gift_dir)
         record("gift", {"goal_information": info(gift),
-                        "success": success(gift, args.family, sets["validation"], goal_images),
-                        "success_shuffled_goal": success(gift, args.family, sets["validation"], shuffled_goals)})
+                        "success": success(gift, args.family, sets["validation"], goal_images, args.trials_success),
+                        "success_shuffled_goal": success(gift, args.family, sets["validation"], shuffled_goals, args.trials_success)})
     if "baseline" in rungs:
-        finetune(out / "base", BASELINE, sets[tune], features[tune], tune_params, out / f"baseline-{tag}",
+        finetune(out / f"base-e{args.epochs}", BASELINE, sets[tune], features[tune], tune_params, out / f"baseline-{tag}",
                  progress=False)
         record("baseline", {"success": success(load_policy(out / f"baseline-{tag}"), args.family,
-                                               sets["validation"], None)})
+                                               sets["validation"], None, args.trials_success)})
     if "gift_all" in rungs:   # lever: what trains (everything, as a full fine-tune)
-        policy = load_policy(out / "base").with_goal_injection()
+        policy = load_policy(out / f"base-e{args.epochs}").with_goal_injection()
         data = FrameDataset(sets[tune], features[tune], policy.config.chunk_size)
         fit(policy, list(policy.parameters()), data, epochs=1, steps=args.steps, batch_size=32, lr=3e-4,
-            out_dir=out / f"gift_all-{tag}", use_goals=True, checkpoint_every=10**6)
+            out_dir=out / f"gift_all-{tag}", use_goals=True, checkpoint_every=100)
         record("gift_all", {"goal_information": info(policy),
-                            "success": success(policy, args.family, sets["validation"], goal_images)})
+                            "success": success(policy, args.family, sets["validation"], goal_images, args.trials_success)})
     if "scratch" in rungs:    # goal-conditioned from the start, everything trained, the pretrain budget
         torch.manual_seed(0)
         states, actions = episode_arrays(sets["train"])
@@ -220,17 +225,17 @@ def main() -> None:
         policy = policy.with_goal_injection()
         data = FrameDataset(sets["train"], features["train"], policy.config.chunk_size)
         fit(policy, list(policy.parameters()), data, epochs=args.epochs, batch_size=64, lr=3e-4,
-            out_dir=out / "scratch", use_goals=True, checkpoint_every=10**6)
+            out_dir=out / f"scratch-e{args.epochs}", use_goals=True, checkpoint_every=100)
         record("scratch", {"goal_information": info(policy),
-                           "success": success(policy, args.family, sets["validation"], goal_images)})
+                           "success": success(policy, args.family, sets["validation"], goal_images, args.trials_success)})
     if "oracle" in rungs:     # target xy in the state, no goal image
         oracle_train = with_target(sets["train"], xy["train"])
-        pretrain(args.backbone, oracle_train, features["train"], train_params, out / "oracle", progress=False)
-        oracle = load_policy(out / "oracle")
+        pretrain(args.backbone, oracle_train, features["train"], train_params, out / f"oracle-e{args.epochs}", progress=False)
+        oracle = load_policy(out / f"oracle-e{args.epochs}")
         xy_of_seed = {e.seed: xy["validation"][i] for i, e in enumerate(sets["validation"])}
         record("oracle", {"goal_information": {split: oracle_information(oracle, sets[split], features[split], xy[split])
                                                for split in ("held_out", "validation")},
-                          "success": success(TargetInState(oracle, xy_of_seed), args.family, sets["validation"], None)})
+                          "success": success(TargetInState(oracle, xy_of_seed), args.family, sets["validation"], None, args.trials_success)})
 
 
 if __name__ == "__main__":

@@ -14,19 +14,44 @@ from gift_core import goal_info as measure
 from gift_core import paths
 from gift_core.config import Params, benchmark_spec
 from gift_core.data.dataset import load_episodes
+from gift_core.data.record import record_demos
 from gift_core.data.split import read_manifest
 from gift_core.features import encode_episodes
 from gift_core.policies import LEROBOT_BACKBONES, load_policy
 from tasks.tracking import stage_run, write_metrics
 
 
+def validation_episodes(params: Params, benchmark: str) -> list:
+    """Expert episodes on the validation seeds (evaluate.validation_seed_offset on), as many per task as the
+    held-out split holds (at least 10): the goal-information set recipes are chosen on."""
+    spec = benchmark_spec(params, benchmark)
+    return list(record_demos(benchmark, spec.task_families, setting=params.dataset.setting,
+                             episodes_per_task=max(10, spec.held_out_per_task), image_size=params.dataset.image_size,
+                             seed=params.seed_offset_of("validation"), workers=params.evaluate.workers))
+
+
 @task(name="goal_info")
-def goal_info(params: Params, backbone: str, benchmark: str) -> dict:
+def goal_info(params: Params, backbone: str, benchmark: str, seeds: str = "held_out") -> dict:
+    """seeds: `held_out` (the split's eval episodes; the pipeline) or `validation` (expert episodes on the
+    validation seeds, mini families only; metrics/goal_info_validation/, outside the report)."""
     benchmark_spec(params, benchmark)
-    with stage_run(params, "goal_info", f"goal_info-{backbone}-{benchmark}",
-                   tags={"backbone": backbone, "benchmark": benchmark}):
+    if seeds not in ("held_out", "validation"):
+        raise ValueError(f"goal_info: unknown seeds {seeds!r}; valid: held_out, validation")
+    with stage_run(params, "goal_info", f"goal_info-{backbone}-{benchmark}" + ("" if seeds == "held_out" else "-validation"),
+                   tags={"backbone": backbone, "benchmark": benchmark, "seeds": seeds}):
         held_out = read_manifest(paths.split_dir(benchmark))["eval"]
         variants = [v for v in params.finetune.variants if params.variants[v].goal]
+        if seeds == "validation":
+            if backbone in LEROBOT_BACKBONES:
+                raise ValueError("goal_info --seeds validation: mini families only (lerobot reads a LeRobot dataset)")
+            episodes = validation_episodes(params, benchmark)
+            features = encode_episodes(episodes, progress=True)
+            policies = {v: measure.goal_information(load_policy(paths.policy_dir(benchmark, backbone, v)),
+                                                    episodes, features, params.seed) for v in variants}
+            metrics = {"benchmark": benchmark, "backbone": backbone, "split": "validation", "episodes": len(episodes),
+                       "metric": measure.METRIC, "policies": policies}
+            write_metrics(paths.metrics_path("goal_info_validation", f"{benchmark}-{backbone}"), metrics)
+            return {v: r["ratios"] for v, r in policies.items()}
         if backbone in LEROBOT_BACKBONES:   # images through lerobot's dataset and processors
             policies = {v: measure.lerobot_goal_information(load_policy(paths.policy_dir(benchmark, backbone, v)),
                                                             paths.dataset_dir(benchmark), held_out, params.seed)
