@@ -358,6 +358,8 @@ stages:
       - gift_core/goal_info.py
       - gift_core/injection.py
       - gift_core/policies
+      - gift_core/sim
+      - gift_core/stats.py
       - gift_core/hardware.py
       - gift_core/train.py
       - lerobot_policy_gift

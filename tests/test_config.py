@@ -107,6 +107,7 @@ def test_benchmark_names_are_checked():
 def test_tabletop_task_families_are_checked():
     raw = deep_merge(RAW, {})
     raw["benchmarks"]["tabletop"]["task_families"] = ["pick", "place_at_goal"]
+    raw["videos"]["goal_source_tasks"] = []   # its default names move_near and stack, which this matrix drops
     assert validate_params(raw).benchmarks["tabletop"].task_families == ["pick", "place_at_goal"]
     raw["benchmarks"]["tabletop"]["task_families"] = ["pick", "place_at_gaol"]
     with pytest.raises(ConfigError, match=r"benchmarks\.tabletop\.task_families: .*\['place_at_gaol'\]"):
