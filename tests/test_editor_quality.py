@@ -54,3 +54,70 @@ def test_goal_grid_covers_every_task():
         ["pick", "pick", "move_near", "move_near", "drawer", "stack"])
     assert {tasks[i] for i in grid_rows(tasks, len(tasks), 2)} == {"pick", "move_near", "drawer", "stack"}
     assert grid_rows(None, 13, 6) == list(range(6))
+
+
+# ---- placement: colour segmentation of the tabletop objects ----
+
+from gift_core.quality import (TOLERANCE_FRACTION, bootstrap_mean, named_object, object_centroids,  # noqa: E402
+                               placement, placement_summary, tabletop_palette)
+from gift_core.sim.tabletop import scene as tabletop_scene  # noqa: E402
+
+SIDE = 128
+
+
+def tabletop_like(objects: dict[str, tuple[int, int]], shade: float = 0.8) -> np.ndarray:
+    """The canonical table colour with a 9 px square per object colour at (x, y) (top-left), dimmed by `shade`
+    as the renderer's lighting dims it; the gripper's grey and the plate's white as clutter."""
+    image = np.zeros((SIDE, SIDE, 3))
+    image[:] = tabletop_scene.CANONICAL_TABLE[:3]
+    image[10:40, 55:70] = (0.55, 0.56, 0.6)        # hand
+    image[90:110, 5:30] = (0.97, 0.97, 0.95)       # plate
+    for name, (x, y) in objects.items():
+        image[y : y + 9, x : x + 9] = tabletop_scene.COLORS[name]
+    return np.clip(image * shade * 255, 0, 255).round().astype(np.uint8)
+
+
+def test_centroids_of_the_scene_colours():
+    palette = tabletop_palette()
+    assert set(palette.objects) == set(tabletop_scene.COLORS)
+    assert tabletop_scene.CANONICAL_TABLE[:3] in palette.background    # read from the scene's MJCF
+    found = object_centroids(tabletop_like({"red": (20, 60), "blue": (100, 30)}), palette)
+    assert set(found) == {"red", "blue"}
+    assert found["red"] == pytest.approx((24.0, 64.0)) and found["blue"] == pytest.approx((104.0, 34.0))
+    assert named_object("stack the yellow cube on the green cube", palette) == "yellow"
+    assert named_object("open the left drawer", palette) is None
+
+
+def test_placement_measures_known_offsets():
+    palette = tabletop_palette()
+    first = tabletop_like({"red": (20, 60), "blue": (100, 30)})
+    gt = tabletop_like({"red": (60, 60), "blue": (100, 30)})       # the red cube moved 40 px right
+    instruction = "move the red cube near the blue can"
+    exact = placement(first, gt, gt, instruction, "move_near", palette)
+    assert exact["errors"] == {"red": 0.0, "blue": 0.0} and exact["within"] and exact["moved_named"]
+    near = placement(first, tabletop_like({"red": (63, 64), "blue": (100, 30)}, shade=0.6), gt, instruction,
+                     "move_near", palette)                          # 3-4-5 px off, darker light
+    assert near["errors"]["red"] == pytest.approx(5.0) and near["errors"]["blue"] == pytest.approx(0.0)
+    assert near["within"] and 5.0 <= TOLERANCE_FRACTION * SIDE
+    wrong = placement(first, tabletop_like({"red": (20, 60), "blue": (60, 60)}), gt, instruction, "move_near",
+                      palette)                                      # the blue can moved instead
+    assert wrong["errors"]["red"] == pytest.approx(40.0) and wrong["errors"]["blue"] == pytest.approx(50.0)
+    assert not wrong["within"] and not wrong["moved_named"]
+    copy = placement(first, first, gt, instruction, "move_near", palette)    # a copy of the first frame
+    assert copy["errors"]["red"] == pytest.approx(40.0) and not copy["within"]
+    missing = placement(first, tabletop_like({"blue": (100, 30)}), gt, instruction, "move_near", palette)
+    assert missing["errors"]["red"] == SIDE and "red" not in missing["goal"]
+
+    summary = placement_summary([exact, near, wrong, copy], SIDE)
+    assert summary["triples"] == 4 and summary["tolerance_px"] == TOLERANCE_FRACTION * SIDE
+    assert summary["named_error"]["estimate"] == pytest.approx((0 + 5 + 40 + 40) / 4)
+    assert summary["within_tolerance"]["estimate"] == pytest.approx(0.5)
+    assert summary["moved_named"]["estimate"] == pytest.approx(0.75)
+    interval = summary["object_error"]
+    assert interval["low"] <= interval["estimate"] <= interval["high"]
+
+
+def test_bootstrap_mean_by_group_weights_tasks_equally():
+    values = [1.0, 1.0, 1.0, 5.0, float("nan")]
+    assert bootstrap_mean(values).estimate == pytest.approx(2.0)
+    assert bootstrap_mean(values, ["a", "a", "a", "b", "b"]).estimate == pytest.approx(3.0)
