@@ -94,6 +94,21 @@ stages:
       - models/editor/susie
       - metrics/editor_susie/susie.json: {cache: false}
 
+  # ours_filtered's candidate scorer, on every benchmark's training triples (frozen MobileNetV2 features)
+  goal_scorer:
+    cmd: python -m tasks.cli run-stage goal_scorer
+    deps:
+      - data/split
+      - gift_core/editor/filter.py
+      - gift_core/encoders.py
+      - tasks/goals.py
+    params:
+      - goals.filter
+      - seed
+    outs:
+      - models/editor/scorer
+      - metrics/goal_scorer/scorer.json: {cache: false}
+
   goals:
     foreach: ${goals.sources}
     do:
@@ -101,6 +116,7 @@ stages:
       deps:
         - models/editor/lora
         - models/editor/susie
+        - models/editor/scorer
         - gift_core/editor
         - gift_core/goals.py
         - gift_core/sim
@@ -125,6 +141,7 @@ stages:
       cmd: python -m tasks.cli run-stage goals --source ${goals.seed_source} --seed ${item}
       deps:
         - models/editor/lora
+        - models/editor/scorer
         - gift_core/editor
         - gift_core/goals.py
         - gift_core/sim
@@ -147,13 +164,22 @@ stages:
     cmd: python -m tasks.cli run-stage edit_quality
     deps:
       - data/split/${ablations.benchmark}
+      - data/datasets/${ablations.benchmark}
       - models/editor/lora
       - models/editor/susie
+      - models/editor/scorer
+      - models/policies/${ablations.benchmark}/${ablations.backbone}-gift   # the functional column's reader
       - gift_core/quality.py
+      - gift_core/goal_info.py
+      - gift_core/editor
+      - gift_core/sim/tabletop/scene.py
       - tasks/goals.py
     params:
       - editor
       - goals
+      - ablations.benchmark
+      - ablations.backbone
+      - seed
     outs:
       - reports/goal_grids
       - metrics/edit_quality/quality.json: {cache: false}

@@ -96,10 +96,15 @@ editor:
 
 goals:
   seed: 42
-  sources: [gt, ours, turbo, susie, degraded]   # each generated at goals.seed
+  sources: [gt, ours, ours_filtered, turbo, susie, degraded]   # each generated at goals.seed
   seed_source: ours                              # the editor whose seed robustness is measured
   extra_seeds: [22, 62]                          # seed_source again at these seeds
   degraded: blur_noise                           # blur_noise | other_task
+  filter:                                        # ours_filtered: best of K candidates by the goal scorer
+    candidates: 4                                # K (ours' generation cost times K, plus scoring)
+    hidden: 64                                   # the scorer MLP (trained on the training triples only)
+    steps: 300
+    lr: 1.0e-3
 
 evaluate:
   benchmarks: [tabletop, metaworld]

@@ -179,12 +179,22 @@ class EditorParams(Section):
         return value
 
 
+class GoalFilterParams(Section):
+    """ours_filtered: candidates per goal, and the goal scorer's training (gift_core/editor/filter.py)."""
+
+    candidates: int = Field(4, ge=2)
+    hidden: int = Field(64, ge=1)
+    steps: int = Field(300, ge=1)
+    lr: float = Field(1e-3, gt=0.0, lt=1.0)
+
+
 class GoalParams(Section):
     seed: int = Field(ge=0)
     sources: list[GoalSource] = Field(min_length=1)
     seed_source: GoalSource = "ours"
     extra_seeds: list[int] = []
     degraded: registered("degraded mode") = "blur_noise"
+    filter: GoalFilterParams = GoalFilterParams()
 
 
 class EvaluateParams(Section):

@@ -45,6 +45,7 @@ STAGES = {
     "editor_pretrain": "tasks.editor:editor_pretrain",
     "editor_lora": "tasks.editor:editor_lora",
     "editor_susie": "tasks.editor:editor_susie",
+    "goal_scorer": "tasks.goals:goal_scorer",
     "goals": "tasks.goals:goals",
     "edit_quality": "tasks.goals:edit_quality",
     "pretrain": "tasks.policy:pretrain",

@@ -1,4 +1,4 @@
-"""Stages goals@source(-seed) and edit_quality over gift_core.goals and gift_core.editor.
+"""Stages goal_scorer, goals@source(-seed) and edit_quality over gift_core.goals and gift_core.editor.
 
 Goal generation fans out as mapped Prefect tasks over shards of the evaluation episodes; every shard
 writes into the same content-addressed cache (entries are written atomically, so shards never clash).
@@ -17,11 +17,12 @@ from prefect.cache_policies import NO_CACHE
 from gift_core import paths
 from gift_core.config import Params
 from gift_core.editor.data import load_triples
+from gift_core.editor.filter import save_scorer, train_scorer
 from gift_core.editor.sources import SourceContext, build_source
 from gift_core.evaluate import eval_specs
 from gift_core.goals import episode_requests, generate_goals, save_goal_index, seconds_per_goal
-from gift_core.quality import measure_edit_quality
-from tasks.editor import editor_base
+from gift_core.quality import GoalReader, measure_edit_quality
+from tasks.editor import _train_triples, editor_base
 from tasks.evaluate import shard
 from tasks.runners import task_runner
 from tasks.tracking import stage_run, write_metrics
@@ -33,9 +34,27 @@ def loading_lock() -> threading.Lock:
     return threading.Lock()
 
 
+def goal_scorer_dir():
+    return paths.MODELS / "editor" / "scorer"
+
+
 def source_context(params: Params) -> SourceContext:
     return SourceContext(editor=params.editor, base=editor_base(params), lora_dir=paths.editor_lora_dir(),
-                         susie_dir=paths.editor_susie_dir(), degraded=params.goals.degraded)
+                         susie_dir=paths.editor_susie_dir(), degraded=params.goals.degraded,
+                         candidates=params.goals.filter.candidates, scorer_dir=goal_scorer_dir())
+
+
+@task(name="goal_scorer")
+def goal_scorer(params: Params) -> dict:
+    """ours_filtered's scorer, trained on every benchmark's training triples (the editor's training set)."""
+    f = params.goals.filter
+    with stage_run(params, "goal_scorer", "goal_scorer", log_params=f.model_dump()):
+        triples = _train_triples(params)
+        scorer, metrics = train_scorer(triples.first, triples.last, triples.instructions, triples.tasks, f.hidden,
+                                       f.steps, f.lr, params.seed)
+        save_scorer(scorer, goal_scorer_dir())
+        write_metrics(paths.metrics_path("goal_scorer", "scorer"), metrics)
+        return metrics
 
 
 def evaluation_specs(params: Params, source: str, seed: int) -> list:
@@ -96,6 +115,21 @@ def goals(params: Params, source: str, seed: int) -> dict:
         return metrics
 
 
+def goal_reader(params: Params, triples) -> GoalReader | None:
+    """The ablation backbone's GIFT policy on the held-out triples' episodes (the functional column); None for
+    a lerobot backbone (its goals are images read through its own processors, not gift_core.goal_info's)."""
+    from gift_core.data.dataset import load_episodes
+    from gift_core.features import encode_episodes
+    from gift_core.policies import LEROBOT_BACKBONES, load_policy
+
+    benchmark, backbone = params.ablations.benchmark, params.ablations.backbone
+    if backbone in LEROBOT_BACKBONES:
+        return None
+    episodes = load_episodes(paths.dataset_dir(benchmark), triples.episode_indices)
+    policy = load_policy(paths.policy_dir(benchmark, backbone, "gift"))
+    return GoalReader(policy, episodes, encode_episodes(episodes, progress=True), params.seed)
+
+
 @task(name="edit_quality")
 def edit_quality(params: Params) -> dict:
     grid_dir = paths.REPORTS / "goal_grids"
@@ -103,7 +137,8 @@ def edit_quality(params: Params) -> dict:
         triples = load_triples(paths.split_dir(params.ablations.benchmark), "eval")
         context = source_context(params)
         sources = [build_source(name, context) for name in params.goals.sources]
-        results = measure_edit_quality(triples, sources, params.goals.seed, grid_dir, params.ablations.benchmark)
+        results = measure_edit_quality(triples, sources, params.goals.seed, grid_dir, params.ablations.benchmark,
+                                       reader=goal_reader(params, triples))
         write_metrics(paths.metrics_path("edit_quality", "quality"), results)
         mlflow.log_artifacts(str(grid_dir), "goal_grids")
         return results

@@ -121,3 +121,53 @@ def test_bootstrap_mean_by_group_weights_tasks_equally():
     values = [1.0, 1.0, 1.0, 5.0, float("nan")]
     assert bootstrap_mean(values).estimate == pytest.approx(2.0)
     assert bootstrap_mean(values, ["a", "a", "a", "b", "b"]).estimate == pytest.approx(3.0)
+
+
+# ---- functional: (err_shuffled - err_source) / (err_shuffled - err_gt) of a GIFT policy ----
+
+def colour_decides_action(n: int, seed: int):
+    """Episodes of one task whose action (0.8 * z) is set by z = +-1, which only the goal frame shows (a red
+    or a blue block); the other frames show the block grey. Images are real frames for the frozen encoder."""
+    from gift_core.data.episodes import Episode
+
+    rng = np.random.default_rng(seed)
+    episodes = []
+    for i in range(n):
+        z = float(rng.choice([-1.0, 1.0]))
+        images = np.stack([scene(int(rng.integers(20, 60)), int(rng.integers(20, 60)), "green", 64)
+                           for _ in range(3)] + [scene(30, 30, "red" if z > 0 else "blue", 64)])
+        actions = np.full((4, 7), 0.8 * z, np.float32) + 0.02 * rng.normal(size=(4, 7)).astype(np.float32)
+        episodes.append(Episode(images, rng.normal(size=(4, 8)).astype(np.float32), actions, "push the block",
+                                "push", True, seed=i))
+    return episodes
+
+
+@pytest.mark.slow   # a 30-epoch mini-pi0 fine-tune and MobileNet on ~80 frames: ~10 s
+def test_functional_is_one_for_gt_and_zero_for_shuffled_goals(tmp_path):
+    import torch
+
+    from gift_core.features import encode_episodes
+    from gift_core.goal_info import shuffled_partners
+    from gift_core.policies import make_policy
+    from gift_core.quality import GoalReader
+    from gift_core.train import FrameDataset, fit
+    from policy_data import SMALL
+
+    train, held_out = colour_decides_action(24, 0), colour_decides_action(8, 1)
+    train_features = encode_episodes(train)
+    torch.manual_seed(0)
+    base = make_policy("mini-pi0", **SMALL)
+    base.set_normalization(np.concatenate([e.states for e in train]), np.concatenate([e.actions for e in train]))
+    policy = base.with_goal_injection()
+    fit(policy, policy.freeze_for_finetune(), FrameDataset(train, train_features, policy.config.chunk_size),
+        epochs=30, batch_size=32, lr=2e-3, out_dir=tmp_path, use_goals=True, checkpoint_every=10**6)
+    reader = GoalReader(policy, held_out, encode_episodes(held_out))
+    assert reader.shuffled.mean() > reader.gt.mean()          # the policy reads its goal
+    gt_goals = np.stack([e.images[-1] for e in held_out])
+    gt = reader.functional(gt_goals)
+    assert gt["estimate"] == pytest.approx(1.0, abs=1e-3) and gt["err_source"] == pytest.approx(gt["err_gt"], abs=1e-4)
+    shuffled = reader.functional(gt_goals[shuffled_partners([e.task for e in held_out])])
+    assert shuffled["estimate"] == pytest.approx(0.0, abs=1e-3)
+    assert shuffled["low"] <= shuffled["estimate"] <= shuffled["high"]
+    copy = reader.functional(np.stack([e.images[0] for e in held_out]))   # the first frame: no goal colour
+    assert copy["estimate"] < 0.5

@@ -269,3 +269,58 @@ def test_a_model_file_is_identified_by_its_tensors_not_its_header_order(tmp_path
     assert file_sha256(other) != file_sha256(one)
     (tmp_path / "not-really.safetensors").write_bytes(b"\xff" * 16)   # not a safetensors file: its bytes
     assert file_sha256(tmp_path / "not-really.safetensors") != file_sha256(one)
+
+
+# ---- ours_filtered: the best of K candidates by a scorer trained on training triples ----
+
+@pytest.mark.slow   # MobileNetV2 and MiniLM on 16 frames, a 150-step scorer fit: ~15 s CPU
+def test_the_filter_keeps_the_candidate_the_scorer_prefers(tmp_path):
+    from editor_helpers import synthetic_triples
+
+    from gift_core.editor.filter import (best_candidates, candidate_seeds, load_scorer, save_scorer, score_candidates,
+                                         train_scorer)
+
+    triples = synthetic_triples(12, seed=0)
+    trained, metrics = train_scorer(triples.first, triples.last, triples.instructions, triples.tasks, hidden=16,
+                                    steps=150, lr=3e-3)
+    assert metrics["ranks_real_over_unedited"] == 1.0, metrics
+    save_scorer(trained, tmp_path / "scorer")
+    scorer, _ = load_scorer(tmp_path / "scorer")          # as the source loads it
+    held_out = synthetic_triples(4, seed=1)          # not trained on
+    unedited_first = np.stack([held_out.first, held_out.last], axis=1)   # candidate 0: the first frame itself
+    scores = score_candidates(scorer, held_out.first, unedited_first, held_out.instructions)
+    assert (scores[:, 1] > scores[:, 0]).all(), scores
+    chosen = best_candidates(unedited_first, scores)
+    assert all(np.array_equal(c, last) for c, last in zip(chosen, held_out.last))   # not candidate 0
+    flipped = best_candidates(unedited_first[:, ::-1], scores[:, ::-1])
+    assert all(np.array_equal(c, last) for c, last in zip(flipped, held_out.last))
+    seeds = candidate_seeds(12345, 4)
+    assert len(set(seeds)) == 4 and seeds == candidate_seeds(12345, 4) and seeds != candidate_seeds(12346, 4)
+
+
+def test_ours_filtered_is_keyed_by_k_and_the_scorer_digest(tmp_path):
+    import torch
+
+    from gift_core.editor.filter import GoalScorer, load_scorer, save_scorer
+    from gift_core.editor.sources import filtered_identity
+
+    def digest_of(seed: int, folder: str) -> str:
+        torch.manual_seed(seed)
+        save_scorer(GoalScorer(image_dim=6, text_dim=4, hidden=3), tmp_path / folder)
+        return load_scorer(tmp_path / folder)[1]
+
+    digest, same, other = digest_of(0, "a"), digest_of(0, "b"), digest_of(1, "c")
+    assert digest == same != other
+    observation = np.zeros((8, 8, 3), np.uint8)
+    key = lambda k, d: cache_key(observation, "pick", "ours_filtered", 42, filtered_identity(IDENTITY, k, d))  # noqa: E731
+    assert key(4, digest) == key(4, same)
+    assert len({key(4, digest), key(8, digest), key(4, other), cache_key(observation, "pick", "ours", 42, IDENTITY)}) == 4
+
+
+def test_filter_candidates_are_validated():
+    from gift_core.config import GoalFilterParams
+
+    with pytest.raises(ValueError, match="candidates"):
+        GoalFilterParams(candidates=1)
+    with pytest.raises(ValueError, match="candidate"):
+        GoalFilterParams(candidate=4)

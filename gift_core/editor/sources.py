@@ -1,6 +1,8 @@
 """Goal sources, registered by name, for the paper's "better editing helps" table.
 
 - ours:     the full pipeline (in-context prompt, inversion, structure injection, LoRA), editor.steps steps;
+- ours_filtered: ours with goals.filter.candidates candidates per episode at different seeds, the one the
+            goal scorer (gift_core/editor/filter.py, trained on the training triples) ranks best kept;
 - turbo:    the same with editor.turbo_steps steps (the injection fraction is kept);
 - susie:    the IP2P-style editor of susie.py (raw instruction, no diptych / inversion / injection);
 - degraded: a deliberately corrupted goal, per goals.degraded: `blur_noise` blurs and noises the GT goal;
@@ -46,6 +48,8 @@ class SourceContext:
     susie_dir: str | Path | None = None
     degraded: str = "blur_noise"
     device: str | None = None
+    candidates: int = 4                # ours_filtered: candidates per goal
+    scorer_dir: str | Path | None = None
 
 
 class GoalSource(ABC):
@@ -134,6 +138,41 @@ class EditorSource(GoalSource):
 @register("ours")
 def ours(context: SourceContext) -> GoalSource:
     return EditorSource(context, context.editor.steps)
+
+
+def filtered_identity(editor: dict, candidates: int, scorer_digest: str) -> dict:
+    """ours' identity plus what picks among the candidates: K, the scorer's digest and the filter's code."""
+    return {**editor, "candidates": candidates, "scorer": scorer_digest, "filter_code": code_digest("editor/filter.py")}
+
+
+@register("ours_filtered")
+class FilteredSource(GoalSource):
+    def __init__(self, context: SourceContext):
+        from gift_core.editor.filter import load_scorer
+
+        if context.scorer_dir is None:
+            raise ValueError("the ours_filtered source needs a trained goal scorer folder (context.scorer_dir)")
+        if context.candidates < 2:
+            raise ValueError(f"ours_filtered needs at least 2 candidates, got {context.candidates}")
+        self.scorer, digest = load_scorer(context.scorer_dir)
+        self.editor_source = EditorSource(context, context.editor.steps)
+        self.candidates = context.candidates
+        self.batch_size = max(1, EditorSource.batch_size // self.candidates)
+        self._identity = filtered_identity(self.editor_source.identity(), self.candidates, digest)
+
+    def identity(self) -> dict:
+        return self._identity
+
+    def generate(self, requests: list[GoalRequest]) -> list[np.ndarray]:
+        from gift_core.editor.filter import best_candidates, candidate_seeds, score_candidates
+
+        k = self.candidates
+        expanded = [GoalRequest(r.spec, r.observation, r.instruction, s, r.gt_goal)
+                    for r in requests for s in candidate_seeds(r.seed, k)]
+        candidates = np.stack(self.editor_source.generate(expanded)).reshape(len(requests), k, *requests[0].observation.shape)
+        observations = np.stack([r.observation for r in requests])
+        scores = score_candidates(self.scorer, observations, candidates, [r.instruction for r in requests])
+        return best_candidates(candidates, scores)
 
 
 @register("turbo")
