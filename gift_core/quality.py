@@ -6,8 +6,8 @@
   (the object colours and every other colour the scene's MJCF names) in chromaticity, and an object's
   centroid is that of its colour's largest connected region. Per triple: each object visible in the GT goal
   has a centroid error in pixels (an object missing from the generated goal counts as the image side); for
-  move_near and stack, whether the object that moved most (first frame -> goal) is the one the instruction
-  names first; and whether every object is within TOLERANCE_FRACTION of the image side.
+  move_near and stack, whether the object that moved most (first frame -> goal, by more than the tolerance)
+  is the one the instruction names first; and whether every object is within TOLERANCE_FRACTION of the side.
 - Functional: how much of the GT goal's information a source's goal carries for a GIFT policy,
   (err_shuffled - err_source) / (err_shuffled - err_gt) from held-out action errors (gift_core.goal_info).
 Intervals are percentile bootstraps over the held-out triples (gift_core.stats' resamples and seed).
@@ -169,9 +169,10 @@ def placement(first: np.ndarray, goal: np.ndarray, gt_goal: np.ndarray, instruct
     target = named_object(instruction, palette)
     record = {"task": task, "target": target, "errors": errors, "gt": at_gt, "goal": at_goal,
               "within": bool(errors) and max(errors.values()) <= TOLERANCE_FRACTION * side}
-    if task in MOVED_TASKS:
+    if task in MOVED_TASKS:   # an object moved if its centroid travelled more than the tolerance
         moved = {name: _distance(at_goal[name], xy) for name, xy in at_first.items() if name in at_goal}
-        record["moved_named"] = bool(moved) and max(moved, key=moved.get) == target
+        most = max(moved, key=moved.get) if moved else None
+        record["moved_named"] = most == target and moved[most] > TOLERANCE_FRACTION * side
     return record
 
 

@@ -28,7 +28,8 @@ SETTING_NAMES = {"visual_matching": "Visual Matching", "variant_aggregation": "V
 INJECTION_ROWS = [("base", "Base"), ("no_contrast", "GIFT w/o semantic contrast"), ("film", "GIFT w/ FiLM"),
                   ("cross_attn", "GIFT w/ cross-attention"), ("gift", "GIFT")]
 MODALITY_ROWS = [("base", "V + L", "--"), ("gift", "V + L + G", "1"), ("no_language", "V + G", "1")]
-GOAL_COLUMNS = [("degraded", "Degraded"), ("susie", "SuSIE"), ("turbo", "Turbo"), ("ours", "Ours"), ("gt", "GT Goal")]
+GOAL_COLUMNS = [("degraded", "Degraded"), ("susie", "SuSIE"), ("turbo", "Turbo"), ("ours", "Ours"),
+                ("ours_filtered", "Ours (filtered)"), ("gt", "GT Goal")]
 
 
 Value = Interval | float | None   # a bar: with a 95% interval, a plain number, or missing
@@ -276,16 +277,45 @@ def overhead(runs: dict, finetunes: dict[str, dict], goal_stats: dict, backbones
     return Table("overhead", title, header, rows, chart, ylabel="seconds per episode", scale=1.0)
 
 
+def _interval_cell(value: dict | None, scale: float = 1.0, digits: int = 1) -> str:
+    """`12.3 [10.1, 14.5]` from a stored interval {estimate, low, high}; n/a when missing or undefined."""
+    if not value or value.get("estimate") is None or not np.isfinite(value["estimate"]):
+        return "n/a"
+    f = f"{{:.{digits}f}}"
+    return f"{f.format(scale * value['estimate'])} [{f.format(scale * value['low'])}, {f.format(scale * value['high'])}]"
+
+
 def edit_quality_table(quality: dict) -> Table:
-    rows, chart = [], {}
+    """Appearance (PSNR, SSIM, cosine), placement (gift_core.quality: centroid errors in px, within tolerance,
+    moved object) and the functional score of each goal source, with 95% intervals over held-out triples."""
+    rows, chart, tolerance = [], {}, None
     for source, _label in GOAL_COLUMNS:
-        if source in quality:
-            q = quality[source]
-            rows.append([source, f"{q['psnr']:.2f}", f"{q['ssim']:.3f}", f"{q['feature_cosine']:.3f}"])
-            chart.setdefault("SSIM", {}).setdefault("", {})[source] = q["ssim"]
-            chart.setdefault("MobileNetV2 cosine", {}).setdefault("", {})[source] = q["feature_cosine"]
+        if source not in quality:
+            continue
+        q = quality[source]
+        place = q.get("placement") or {}
+        tolerance = place.get("tolerance_px", tolerance)
+        rows.append([source, f"{q['psnr']:.2f}", f"{q['ssim']:.3f}", f"{q['feature_cosine']:.3f}",
+                     _interval_cell(place.get("named_error")), _interval_cell(place.get("other_error")),
+                     _interval_cell(place.get("task_mean_error")), _interval_cell(place.get("within_tolerance"), 100.0),
+                     _interval_cell(place.get("moved_named"), 100.0), _interval_cell(q.get("functional"), digits=2)])
+        chart.setdefault("SSIM", {}).setdefault("", {})[source] = q["ssim"]
+        chart.setdefault("MobileNetV2 cosine", {}).setdefault("", {})[source] = q["feature_cosine"]
+        if place.get("within_tolerance"):
+            within = place["within_tolerance"]
+            chart.setdefault("within tolerance", {}).setdefault("", {})[source] = Interval(
+                within["estimate"], within["low"], within["high"])
+    note = ("Placement: tabletop objects segmented by their scene colour (gift_core/quality.py); centroid errors in "
+            "pixels against the GT goal's, the named object (the one the instruction moves) and the others; task "
+            "mean = mean over tasks; within tolerance = every object within "
+            f"{'n/a' if tolerance is None else f'{tolerance:g}'} px; moved named = move_near / stack goals whose "
+            "most-moved object is the named one. Functional = (err_shuffled - err_source) / (err_shuffled - err_gt) "
+            "of the GIFT policy's held-out action error (1: the GT goal's information, 0: a random same-task goal's). "
+            "[95% bootstrap intervals over held-out triples; Wilson for moved named.]")
     return Table("edit_quality", "Goal quality against the GT goal on the held-out split",
-                 ["Source", "PSNR (dB)", "SSIM", "MobileNetV2 cosine"], rows, chart, ylabel="score", scale=1.0)
+                 ["Source", "PSNR (dB)", "SSIM", "MobileNetV2 cosine", "Named-object error (px)",
+                  "Other-object error (px)", "Task-mean error (px)", "Within tolerance (%)", "Moved named (%)",
+                  "Functional"], rows, chart, ylabel="score", scale=1.0, note=note)
 
 
 def goal_information(results: list[dict]) -> Table:

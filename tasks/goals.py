@@ -126,6 +126,8 @@ def goal_reader(params: Params, triples) -> GoalReader | None:
     if backbone in LEROBOT_BACKBONES:
         return None
     episodes = load_episodes(paths.dataset_dir(benchmark), triples.episode_indices)
+    if [e.instruction for e in episodes] != triples.instructions:
+        raise ValueError("the held-out episodes do not line up with the held-out triples (re-run the split stage)")
     policy = load_policy(paths.policy_dir(benchmark, backbone, "gift"))
     return GoalReader(policy, episodes, encode_episodes(episodes, progress=True), params.seed)
 

@@ -31,6 +31,8 @@ def test_edit_quality_and_grids_by_source(tmp_path):
     results = measure_edit_quality(triples, sources, 42, tmp_path, "tabletop", rows=3)
     assert results["gt"]["ssim"] == pytest.approx(1.0) and results["gt"]["feature_cosine"] == pytest.approx(1.0)
     assert results["gt"]["psnr"] == float("inf")
+    placed = results["gt"]["placement"]     # the synthetic blocks are near the scene's red, green and blue
+    assert placed["within_tolerance"]["estimate"] == 1.0 and placed["named_error"]["estimate"] == 0.0
     degraded = results["degraded"]
     assert degraded["ssim"] < 0.9 and degraded["feature_cosine"] < 0.99 and 5 < degraded["psnr"] < 40
     grid = np.asarray(Image.open(tmp_path / "degraded.png"))
@@ -105,6 +107,7 @@ def test_placement_measures_known_offsets():
     assert not wrong["within"] and not wrong["moved_named"]
     copy = placement(first, first, gt, instruction, "move_near", palette)    # a copy of the first frame
     assert copy["errors"]["red"] == pytest.approx(40.0) and not copy["within"]
+    assert not copy["moved_named"]                                  # nothing moved: not "the named one moved"
     missing = placement(first, tabletop_like({"blue": (100, 30)}), gt, instruction, "move_near", palette)
     assert missing["errors"]["red"] == SIDE and "red" not in missing["goal"]
 
@@ -112,7 +115,7 @@ def test_placement_measures_known_offsets():
     assert summary["triples"] == 4 and summary["tolerance_px"] == TOLERANCE_FRACTION * SIDE
     assert summary["named_error"]["estimate"] == pytest.approx((0 + 5 + 40 + 40) / 4)
     assert summary["within_tolerance"]["estimate"] == pytest.approx(0.5)
-    assert summary["moved_named"]["estimate"] == pytest.approx(0.75)
+    assert summary["moved_named"]["estimate"] == pytest.approx(0.5)
     interval = summary["object_error"]
     assert interval["low"] <= interval["estimate"] <= interval["high"]
 
@@ -171,3 +174,19 @@ def test_functional_is_one_for_gt_and_zero_for_shuffled_goals(tmp_path):
     assert shuffled["low"] <= shuffled["estimate"] <= shuffled["high"]
     copy = reader.functional(np.stack([e.images[0] for e in held_out]))   # the first frame: no goal colour
     assert copy["estimate"] < 0.5
+
+
+def test_edit_quality_table_has_the_task_columns_with_intervals():
+    from gift_core.report import edit_quality_table
+
+    cell = lambda e: {"estimate": e, "low": e - 1, "high": e + 1}  # noqa: E731
+    placed = {"named_error": cell(12.0), "other_error": cell(3.0), "task_mean_error": cell(7.5),
+              "within_tolerance": {"estimate": 0.25, "low": 0.1, "high": 0.4}, "moved_named": None, "tolerance_px": 8.0}
+    quality = {"ours": {"psnr": 21.0, "ssim": 0.7, "feature_cosine": 0.4, "placement": placed,
+                        "functional": {"estimate": 0.3, "low": 0.1, "high": 0.5}},
+               "gt": {"psnr": float("inf"), "ssim": 1.0, "feature_cosine": 1.0}}
+    table = edit_quality_table(quality)
+    ours, gt = table.rows
+    assert ours[4:] == ["12.0 [11.0, 13.0]", "3.0 [2.0, 4.0]", "7.5 [6.5, 8.5]", "25.0 [10.0, 40.0]", "n/a",
+                        "0.30 [0.10, 0.50]"]
+    assert gt[4:] == ["n/a"] * 6 and "8 px" in table.note
