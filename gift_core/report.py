@@ -298,7 +298,9 @@ def edit_quality_table(quality: dict) -> Table:
         rows.append([source, f"{q['psnr']:.2f}", f"{q['ssim']:.3f}", f"{q['feature_cosine']:.3f}",
                      _interval_cell(place.get("named_error")), _interval_cell(place.get("other_error")),
                      _interval_cell(place.get("task_mean_error")), _interval_cell(place.get("within_tolerance"), 100.0),
-                     _interval_cell(place.get("moved_named"), 100.0), _interval_cell(q.get("functional"), digits=2)])
+                     _interval_cell(place.get("moved_named"), 100.0),
+                     "n/a" if place.get("found") is None else f"{100.0 * place['found']:.0f}",
+                     _interval_cell(q.get("functional"), digits=2)])
         chart.setdefault("SSIM", {}).setdefault("", {})[source] = q["ssim"]
         chart.setdefault("MobileNetV2 cosine", {}).setdefault("", {})[source] = q["feature_cosine"]
         if place.get("within_tolerance"):
@@ -309,13 +311,14 @@ def edit_quality_table(quality: dict) -> Table:
             "pixels against the GT goal's, the named object (the one the instruction moves) and the others; task "
             "mean = mean over tasks; within tolerance = every object within "
             f"{'n/a' if tolerance is None else f'{tolerance:g}'} px; moved named = move_near / stack goals whose "
-            "most-moved object is the named one. Functional = (err_shuffled - err_source) / (err_shuffled - err_gt) "
+            "most-moved object is the named one; objects found = GT-visible objects segmented in the goal (a missing one "
+            "counts as the image side). Functional = (err_shuffled - err_source) / (err_shuffled - err_gt) "
             "of the GIFT policy's held-out action error (1: the GT goal's information, 0: a random same-task goal's). "
             "[95% bootstrap intervals over held-out triples; Wilson for moved named.]")
     return Table("edit_quality", "Goal quality against the GT goal on the held-out split",
                  ["Source", "PSNR (dB)", "SSIM", "MobileNetV2 cosine", "Named-object error (px)",
                   "Other-object error (px)", "Task-mean error (px)", "Within tolerance (%)", "Moved named (%)",
-                  "Functional"], rows, chart, ylabel="score", scale=1.0, note=note)
+                  "Objects found (%)", "Functional"], rows, chart, ylabel="score", scale=1.0, note=note)
 
 
 def goal_information(results: list[dict]) -> Table:

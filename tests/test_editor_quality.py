@@ -181,12 +181,13 @@ def test_edit_quality_table_has_the_task_columns_with_intervals():
 
     cell = lambda e: {"estimate": e, "low": e - 1, "high": e + 1}  # noqa: E731
     placed = {"named_error": cell(12.0), "other_error": cell(3.0), "task_mean_error": cell(7.5),
-              "within_tolerance": {"estimate": 0.25, "low": 0.1, "high": 0.4}, "moved_named": None, "tolerance_px": 8.0}
+              "within_tolerance": {"estimate": 0.25, "low": 0.1, "high": 0.4}, "moved_named": None, "tolerance_px": 8.0,
+              "found": 0.9}
     quality = {"ours": {"psnr": 21.0, "ssim": 0.7, "feature_cosine": 0.4, "placement": placed,
                         "functional": {"estimate": 0.3, "low": 0.1, "high": 0.5}},
                "gt": {"psnr": float("inf"), "ssim": 1.0, "feature_cosine": 1.0}}
     table = edit_quality_table(quality)
     ours, gt = table.rows
-    assert ours[4:] == ["12.0 [11.0, 13.0]", "3.0 [2.0, 4.0]", "7.5 [6.5, 8.5]", "25.0 [10.0, 40.0]", "n/a",
+    assert ours[4:] == ["12.0 [11.0, 13.0]", "3.0 [2.0, 4.0]", "7.5 [6.5, 8.5]", "25.0 [10.0, 40.0]", "n/a", "90",
                         "0.30 [0.10, 0.50]"]
-    assert gt[4:] == ["n/a"] * 6 and "8 px" in table.note
+    assert gt[4:] == ["n/a"] * 7 and "8 px" in table.note
