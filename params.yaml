@@ -71,7 +71,7 @@ editor:
   gradient_checkpointing: false
   cpu_offload: false
   pretrain:
-    vae_steps: 250
+    vae_steps: 1000            # 250 erased the 4-5 px objects (README, goal quality): 8% -> 92% found on validation
     transformer_steps: 600
     batch_size: 16
     lr: 1.0e-3
