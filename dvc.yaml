@@ -99,6 +99,21 @@ stages:
       - models/editor/susie
       - metrics/editor_susie/susie.json: {cache: false}
 
+  # ours_filtered's candidate scorer, on every benchmark's training triples (frozen MobileNetV2 features)
+  goal_scorer:
+    cmd: python -m tasks.cli run-stage goal_scorer
+    deps:
+      - data/split
+      - gift_core/editor/filter.py
+      - gift_core/encoders.py
+      - tasks/goals.py
+    params:
+      - goals.filter
+      - seed
+    outs:
+      - models/editor/scorer
+      - metrics/goal_scorer/scorer.json: {cache: false}
+
   goals:
     foreach: ${goals.sources}
     do:
@@ -106,6 +121,7 @@ stages:
       deps:
         - models/editor/lora
         - models/editor/susie
+        - models/editor/scorer
         - gift_core/data
         - gift_core/editor
         - gift_core/encoders.py
@@ -139,6 +155,7 @@ stages:
       cmd: python -m tasks.cli run-stage goals --source ${goals.seed_source} --seed ${item}
       deps:
         - models/editor/lora
+        - models/editor/scorer
         - gift_core/data
         - gift_core/editor
         - gift_core/encoders.py
@@ -170,16 +187,21 @@ stages:
     cmd: python -m tasks.cli run-stage edit_quality
     deps:
       - data/split/${ablations.benchmark}
+      - data/datasets/${ablations.benchmark}
       - models/editor/lora
       - models/editor/susie
-      - gift_core/data
+      - models/editor/scorer
+      - models/policies/${ablations.benchmark}/${ablations.backbone}-gift   # the functional column's reader
+      - gift_core/quality.py
+      - gift_core/goal_info.py
       - gift_core/editor
+      - gift_core/sim/tabletop/scene.py
+      - gift_core/data
       - gift_core/encoders.py
       - gift_core/evaluate.py
       - gift_core/goals.py
       - gift_core/injection.py
       - gift_core/policies
-      - gift_core/quality.py
       - gift_core/sim
       - lerobot_policy_gift
       - tasks/editor.py
@@ -188,6 +210,9 @@ stages:
     params:
       - editor
       - goals
+      - ablations.benchmark
+      - ablations.backbone
+      - seed
     outs:
       - reports/goal_grids
       - metrics/edit_quality/quality.json: {cache: false}
