@@ -104,9 +104,18 @@ stages:
     cmd: python -m tasks.cli run-stage goal_scorer
     deps:
       - data/split
-      - gift_core/editor/filter.py
       - gift_core/encoders.py
       - tasks/goals.py
+      - gift_core/data
+      - gift_core/editor
+      - gift_core/evaluate.py
+      - gift_core/goals.py
+      - gift_core/injection.py
+      - gift_core/policies
+      - gift_core/sim
+      - lerobot_policy_gift
+      - tasks/editor.py
+      - tasks/evaluate.py
     params:
       - goals.filter
       - seed
@@ -129,7 +138,6 @@ stages:
         - gift_core/goals.py
         - gift_core/injection.py
         - gift_core/policies
-        - gift_core/quality.py
         - gift_core/sim
         - lerobot_policy_gift
         - tasks/editor.py
@@ -163,7 +171,6 @@ stages:
         - gift_core/goals.py
         - gift_core/injection.py
         - gift_core/policies
-        - gift_core/quality.py
         - gift_core/sim
         - lerobot_policy_gift
         - tasks/editor.py
@@ -195,7 +202,6 @@ stages:
       - gift_core/quality.py
       - gift_core/goal_info.py
       - gift_core/editor
-      - gift_core/sim/tabletop/scene.py
       - gift_core/data
       - gift_core/encoders.py
       - gift_core/evaluate.py
@@ -207,6 +213,11 @@ stages:
       - tasks/editor.py
       - tasks/evaluate.py
       - tasks/goals.py
+      - tasks/edit_quality.py
+      - gift_core/features.py
+      - gift_core/hardware.py
+      - gift_core/stats.py
+      - gift_core/train.py
     params:
       - editor
       - goals

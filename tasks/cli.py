@@ -56,7 +56,7 @@ STAGES = {
     "editor_susie": "tasks.editor:editor_susie",
     "goal_scorer": "tasks.goals:goal_scorer",
     "goals": "tasks.goals:goals",
-    "edit_quality": "tasks.goals:edit_quality",
+    "edit_quality": "tasks.edit_quality:edit_quality",
     "pretrain": "tasks.policy:pretrain",
     "finetune": "tasks.policy:finetune",
     "evaluate": "tasks.evaluate:evaluate",

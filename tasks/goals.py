@@ -1,4 +1,4 @@
-"""Stages goal_scorer, goals@source(-seed) and edit_quality over gift_core.goals and gift_core.editor.
+"""Stages goal_scorer and goals@source(-seed) over gift_core.goals and gift_core.editor.
 
 Goal generation fans out as mapped Prefect tasks over shards of the evaluation episodes; every shard
 writes into the same content-addressed cache (entries are written atomically, so shards never clash).
@@ -21,11 +21,11 @@ from gift_core.editor.filter import save_scorer, train_scorer
 from gift_core.editor.sources import SourceContext, build_source
 from gift_core.evaluate import eval_specs
 from gift_core.goals import episode_requests, generate_goals, save_goal_index, seconds_per_goal
-from gift_core.quality import GoalReader, measure_edit_quality
 from tasks.editor import _train_triples, editor_base
 from tasks.evaluate import shard
 from tasks.runners import task_runner
 from tasks.tracking import stage_run, write_metrics
+
 
 @functools.cache
 def loading_lock() -> threading.Lock:
@@ -114,34 +114,3 @@ def goals(params: Params, source: str, seed: int) -> dict:
                    "seconds_per_goal": seconds_per_goal(index.values(), cache_dir)}  # batch-1, from the sidecars
         write_metrics(paths.metrics_path("goals", name), metrics)
         return metrics
-
-
-def goal_reader(params: Params, triples) -> GoalReader | None:
-    """The ablation backbone's GIFT policy on the held-out triples' episodes (the functional column); None for
-    a lerobot backbone (its goals are images read through its own processors, not gift_core.goal_info's)."""
-    from gift_core.data.dataset import load_episodes
-    from gift_core.features import encode_episodes
-    from gift_core.policies import LEROBOT_BACKBONES, load_policy
-
-    benchmark, backbone = params.ablations.benchmark, params.ablations.backbone
-    if backbone in LEROBOT_BACKBONES:
-        return None
-    episodes = load_episodes(paths.dataset_dir(benchmark), triples.episode_indices)
-    if [e.instruction for e in episodes] != triples.instructions:
-        raise ValueError("the held-out episodes do not line up with the held-out triples (re-run the split stage)")
-    policy = load_policy(paths.policy_dir(benchmark, backbone, "gift"))
-    return GoalReader(policy, episodes, encode_episodes(episodes, progress=True), params.seed)
-
-
-@task(name="edit_quality")
-def edit_quality(params: Params) -> dict:
-    grid_dir = paths.REPORTS / "goal_grids"
-    with stage_run(params, "edit_quality", "edit_quality"):
-        triples = load_triples(paths.split_dir(params.ablations.benchmark), "eval")
-        context = source_context(params)
-        sources = [build_source(name, context) for name in params.goals.sources]
-        results = measure_edit_quality(triples, sources, params.goals.seed, grid_dir, params.ablations.benchmark,
-                                       reader=goal_reader(params, triples))
-        write_metrics(paths.metrics_path("edit_quality", "quality"), results)
-        mlflow.log_artifacts(str(grid_dir), "goal_grids")
-        return results
