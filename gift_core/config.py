@@ -255,7 +255,8 @@ class VideoParams(Section):
     """Rollout videos (stage videos): base vs GIFT side by side on the ablation backbone and benchmark."""
     episodes_per_task: int = Field(1, ge=1, le=8)   # the first K evaluation seeds of every task
     fps: int = Field(10, ge=1, le=60)
-    # tasks of the ablation benchmark that also get one video per other goal source next to the main one
+    # tasks that also get one video per other goal source next to the main one (where the ablation
+    # benchmark has them; a name no benchmark knows fails)
     goal_source_tasks: list[str] = []
 
 
@@ -339,11 +340,12 @@ class Params(Section):
                              f"{evaluation}..{evaluation + self.evaluate.trials_per_task - 1}")
         if self.editor.turbo_steps > self.editor.steps:
             raise ValueError("editor.turbo_steps: must not exceed editor.steps")
-        families = self.benchmarks[self.ablations.benchmark].task_families
-        unknown = [t for t in self.videos.goal_source_tasks if t not in families]
+        # a name any benchmark knows (a typo fails); those not in the ablation benchmark are not filmed
+        known = {t for spec in self.benchmarks.values() for t in spec.task_families}
+        known |= {t for kind in REGISTRIES if kind.endswith(" task family") for t in registered_names(kind)}
+        unknown = [t for t in self.videos.goal_source_tasks if t not in known]
         if unknown:
-            raise ValueError(f"videos.goal_source_tasks: unknown task(s) {unknown}; the task families of "
-                             f"ablations.benchmark {self.ablations.benchmark!r}: {families}")
+            raise ValueError(f"videos.goal_source_tasks: unknown task(s) {unknown}; known: {sorted(known)}")
         return self
 
     def init_of(self, backbone: str) -> str:

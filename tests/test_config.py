@@ -107,7 +107,6 @@ def test_benchmark_names_are_checked():
 def test_tabletop_task_families_are_checked():
     raw = deep_merge(RAW, {})
     raw["benchmarks"]["tabletop"]["task_families"] = ["pick", "place_at_goal"]
-    raw["videos"]["goal_source_tasks"] = []   # its default names move_near and stack, which this matrix drops
     assert validate_params(raw).benchmarks["tabletop"].task_families == ["pick", "place_at_goal"]
     raw["benchmarks"]["tabletop"]["task_families"] = ["pick", "place_at_gaol"]
     with pytest.raises(ConfigError, match=r"benchmarks\.tabletop\.task_families: .*\['place_at_gaol'\]"):
@@ -191,3 +190,13 @@ def test_lerobot_lora_is_validated_and_the_paper_profile_sets_pi05s():
                              ({"pi05": spec}, "'pi05' is not a lerobot backbone")):   # pi05 not in backbones
         with pytest.raises(ConfigError, match=message):
             validate_params(deep_merge(RAW, {"finetune": {"lora": overlay}}))
+
+
+def test_the_videos_goal_dependent_tasks_need_not_be_in_the_ablation_benchmark():
+    """Moving the ablations to another benchmark keeps the default videos.goal_source_tasks valid (they are not
+    filmed there); a name that no benchmark knows still fails."""
+    raw = deep_merge(RAW, {"ablations": {"benchmark": "metaworld"}})
+    assert validate_params(raw).videos.goal_source_tasks == ["move_near", "stack"]
+    raw["videos"]["goal_source_tasks"] = ["stakc"]
+    with pytest.raises(ConfigError, match=r"videos\.goal_source_tasks: unknown task\(s\) \['stakc'\]"):
+        validate_params(raw)
