@@ -283,7 +283,7 @@ def summary(results: list[dict], failed: list[str] = (), not_run: list[str] = ()
     parts = [f"ran {counts['ran']}" + (f" ({', '.join(ran[:6])}{', ...' if len(ran) > 6 else ''})" if ran else ""),
              f"restored {counts['restored']} from DVC's run-cache", f"{counts['up to date']} up to date"]
     if failed:
-        parts.append(f"failed {len(failed)} ({', '.join(failed)})")
+        parts.append(f"failed {len(failed)} ({', '.join(sorted(failed))})")
     if not_run:
         parts.append(f"not run {len(not_run)}")
     return f"stages: {'; '.join(parts)}. Logs: {LOG_DIR}/<stage>.log"

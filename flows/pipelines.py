@@ -23,8 +23,8 @@ from tasks.zygote import zygote_server
 
 
 def run_name(what: str, profile: str, started: datetime | None = None) -> str:
-    """e.g. `pipeline all embedded 12-17 23:05`, `pipeline split@tabletop smoke ...`, `ablation injection paper ...`."""
-    return f"{what} {profile} {(started or datetime.now()):%m-%d %H:%M}"
+    """e.g. `pipeline all embedded 12-17 23:05:09`, `pipeline split@tabletop smoke ...`, `ablation injection paper ...`."""
+    return f"{what} {profile} {(started or datetime.now()):%m-%d %H:%M:%S}"   # to the second: runs started within a minute differ
 
 
 def targets_label(targets: list[str] | None) -> str:

@@ -38,7 +38,7 @@ def goal_info(params: Params, backbone: str, benchmark: str, seeds: str = "held_
     if seeds not in ("held_out", "validation"):
         raise ValueError(f"goal_info: unknown seeds {seeds!r}; valid: held_out, validation")
     with stage_run(params, "goal_info", f"goal_info-{backbone}-{benchmark}" + ("" if seeds == "held_out" else "-validation"),
-                   tags={"backbone": backbone, "benchmark": benchmark, "seeds": seeds}):
+                   tags={"backbone": backbone, "benchmark": benchmark, "eval_seeds": seeds}):
         held_out = read_manifest(paths.split_dir(benchmark))["eval"]
         variants = [v for v in params.finetune.variants if params.variants[v].goal]
         if seeds == "validation":

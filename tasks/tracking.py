@@ -165,7 +165,7 @@ def pipeline_run(params: Params, name: str, settings: dict | None = None):
         if not (isinstance(error, SystemExit) and error.code in (0, None)):
             stopped = getattr(error, "stopped", False) or isinstance(error, (KeyboardInterrupt, SystemExit))
             status = "KILLED" if stopped else "FAILED"
-            mlflow.set_tag("failed_stages", ", ".join(getattr(error, "failed", [])) or "none")
+            mlflow.set_tag("failed_stages", ", ".join(sorted(getattr(error, "failed", []))) or "none")
         raise
     finally:
         if previous is None:

@@ -54,8 +54,10 @@ def test_the_plan_from_a_one_job_run_predicts_the_two_job_run(api_url, tmp_path,
     repro_flow(jobs=2, force=True)
     measured = measured_span(NEEDS, duration_path)
     assert abs(predicted.makespan - measured) <= 0.15 * measured, (predicted.makespan, measured, one_job)
-    started = sorted(NEEDS, key=lambda stage: span(repo / f"{stage}.txt")[0])
-    assert started == sorted(NEEDS, key=lambda stage: predicted.start[stage])   # the order the plan says
+    started = {stage: span(repo / f"{stage}.txt")[0] for stage in NEEDS}
+    # the order the plan says; stages it starts at the same moment (z and a, on two cores) start in either order
+    wrong = [(s, t) for s in NEEDS for t in NEEDS if predicted.start[s] < predicted.start[t] and started[s] > started[t]]
+    assert not wrong, (wrong, started, predicted.start)
     output = CliRunner().invoke(app, ["plan", "--cores", "2"]).output   # from the two-job run's records
     path = simulate(NEEDS, measured_seconds(NEEDS)[0], 2).critical_path()
     assert "5 stages" in output and f"critical path (min): {path[0][0]} " in output, output

@@ -279,7 +279,7 @@ def test_a_failed_pipeline_ends_failed_naming_the_stage(api_url, tmp_path):
     assert "logs/stages/<stage>.log" in last
     [parent] = parent_runs(repo)
     assert parent.info.status == "FAILED" and parent.data.tags["failed_stages"] == "a"
-    assert re.fullmatch(r"pipeline all embedded \d\d-\d\d \d\d:\d\d", parent.info.run_name), parent.info.run_name
+    assert re.fullmatch(r"pipeline all embedded \d\d-\d\d \d\d:\d\d:\d\d", parent.info.run_name), parent.info.run_name
     assert parent.data.params["targets"] == "all" and parent.data.params["jobs"] == "2"
     assert parent.data.params["profile"] == "embedded" and "git_commit" in parent.data.tags
     flow_run, _ = pipeline_flow_run(parent.info.run_name)

@@ -46,7 +46,7 @@ def test_summary_says_what_ran_what_was_skipped_and_where_the_logs_are():
 
 def test_run_names_tell_runs_apart():
     started = datetime(2026, 12, 17, 23, 5)
-    assert run_name(f"pipeline {targets_label(None)}", "embedded", started) == "pipeline all embedded 12-17 23:05"
+    assert run_name(f"pipeline {targets_label(None)}", "embedded", started) == "pipeline all embedded 12-17 23:05:00"
     assert targets_label(["split@tabletop"]) == "split@tabletop"
     assert targets_label(["a", "b", "c"]) == "a +2"
     assert variant_first("evaluate-mini-cogact-gift-tabletop-gt-42", "gift") == "gift: evaluate-mini-cogact-tabletop-gt-42"
