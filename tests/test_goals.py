@@ -70,6 +70,7 @@ def test_second_run_generates_nothing(tmp_path):
     assert not list(tmp_path.rglob("*.tmp"))
 
 
+@pytest.mark.slow   # several writer processes, ~5 s (make test-fast stays under 2 min)
 def test_concurrent_writers_never_corrupt_an_entry(tmp_path):
     keys = [cache_key(scene(i % 100, i // 100, "blue"), "x", "gt", 0, {}) for i in range(300)]
     start_at = time.time() + 4.0

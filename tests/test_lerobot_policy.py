@@ -229,6 +229,7 @@ def test_lerobot_train_trains_gift_for_two_steps(base_dir, dataset_root, tmp_pat
     assert trained.is_gift and trained.module.model.gift.zero_conv.weight.abs().sum() > 0
 
 
+@pytest.mark.slow   # ~5 s (make test-fast stays under 2 min)
 def test_goal_information_of_a_lerobot_gift_policy(gift_dir, dataset_root):
     """goal_info's lerobot path (the stage's body for smolvla): with ZeroConv at zero the goal cannot matter, so
     the true, shuffled and no-information goals give equal errors; moved off zero, each goal gives its own, and

@@ -43,6 +43,7 @@ evaluate(sys.argv[1], eval_specs("tabletop", ["pick"], ["visual_matching"], 40, 
 """
 
 
+@pytest.mark.slow   # spawns rollout workers, ~7 s (make test-fast stays under 2 min)
 def test_sigterm_tears_the_rollout_workers_down(tmp_path):
     """A stage stopped by SIGTERM exits through its exit handlers (status 143) and leaves no rollout worker."""
     stage = start_script(tmp_path / "stage.py", SIGTERM_SCRIPT.format(fields=FIELDS), str(tmp_path / "policy"))

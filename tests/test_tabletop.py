@@ -213,6 +213,7 @@ def test_experts_succeed_95_percent_on_every_family(setting):
         assert longest <= 100, f"{family}/{setting}: an expert episode took {longest} steps"
 
 
+@pytest.mark.slow   # 48 expert episodes, ~5 s (make test-fast stays under 2 min)
 def test_place_at_goal_only_the_goal_names_the_pad():
     """The goal-specified family: the expert that knows the target pad succeeds on >= 95% of seeds, one that
     guesses a random pad about 1 / CANDIDATES of the time, and the instruction never names the pad."""
