@@ -111,7 +111,7 @@ def oracle_information(policy, episodes, features, xy) -> dict:
     sums = {}
     for name, order in (("true", list(range(len(episodes)))), ("shuffled", partners)):
         data = FrameDataset(with_target(episodes, xy[order]), features, policy.config.chunk_size)
-        errors = goal_info._condition_errors(policy, data, data.goal_index, 0, 256)[0]
+        errors = goal_info.condition_errors(policy, data, data.goal_index, 0, 256)[0]
         owner = torch.repeat_interleave(torch.arange(len(episodes)), features.episode_lengths)
         sums[name] = torch.zeros(len(episodes)).index_add_(0, owner, errors).numpy()
     interval = ratio_interval(sums["shuffled"], sums["true"], [e.task for e in episodes])

@@ -51,7 +51,7 @@ def frame_goals(features: FeatureCache, partners: list[int]) -> torch.Tensor:
     return torch.cat(goals)
 
 
-def _condition_errors(policy: MiniVLA, data: FrameDataset, goal_frames: torch.Tensor | None, seed: int,
+def condition_errors(policy: MiniVLA, data: FrameDataset, goal_frames: torch.Tensor | None, seed: int,
                       batch_size: int) -> tuple[torch.Tensor, float]:
     """Per-frame L1 error and the mean loss with these goal frames (None: F_g = F_t)."""
     sample_noise, loss_noise = torch.Generator().manual_seed(seed), torch.Generator().manual_seed(seed + 1)
@@ -112,7 +112,7 @@ def goal_information(policy: MiniVLA, episodes: list[Episode], features: Feature
     owner = torch.repeat_interleave(torch.arange(len(episodes)), features.episode_lengths)
     errors, losses = {}, {}
     for condition in CONDITIONS:
-        errors[condition], losses[condition] = _condition_errors(policy, data, goals[condition], seed, batch_size)
+        errors[condition], losses[condition] = condition_errors(policy, data, goals[condition], seed, batch_size)
     return _summary(errors, losses, owner, tasks, partners, METRIC)
 
 

@@ -349,9 +349,9 @@ class GoalReader:
         self.shuffled = self._per_episode(data, frame_goals(features, shuffled_partners([e.task for e in episodes])))
 
     def _per_episode(self, data, goal_frames: torch.Tensor) -> np.ndarray:
-        from gift_core.goal_info import _condition_errors
+        from gift_core.goal_info import condition_errors
 
-        errors, _ = _condition_errors(self.policy, data, goal_frames, self.seed, self.batch_size)
+        errors, _ = condition_errors(self.policy, data, goal_frames, self.seed, self.batch_size)
         sums = torch.zeros(len(self.episodes), dtype=torch.float64).index_add_(0, self.owner, errors.double())
         return (sums / self.features.episode_lengths.double()).numpy()
 

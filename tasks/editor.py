@@ -23,7 +23,7 @@ def editor_base(params: Params) -> str:
     return str(paths.editor_base_dir()) if params.editor.base == "embedded" else params.editor.base
 
 
-def _train_triples(params: Params) -> Triples:
+def train_triples(params: Params) -> Triples:
     """The train triples of every benchmark: one mixed editor training set, as in the paper."""
     parts = [load_triples(paths.split_dir(b), "train") for b in params.benchmarks]
     return Triples(first=np.concatenate([p.first for p in parts]), last=np.concatenate([p.last for p in parts]),
@@ -42,7 +42,7 @@ def editor_pretrain(params: Params) -> dict:
             write_file(out / "BASE.json", json.dumps({"base": params.editor.base}))
             metrics = {"pretrained_here": False, "base": params.editor.base}
         else:
-            metrics = {"pretrained_here": True, **train_editor_base(_train_triples(params), out, params.editor,
+            metrics = {"pretrained_here": True, **train_editor_base(train_triples(params), out, params.editor,
                                                                     seed=params.seed)}
         write_metrics(paths.metrics_path("editor_pretrain", "base"), metrics)
         return metrics
@@ -51,7 +51,7 @@ def editor_pretrain(params: Params) -> dict:
 @task(name="editor_lora")
 def editor_lora(params: Params) -> dict:
     with stage_run(params, "editor_lora", "editor_lora", log_params={"lora": params.editor.lora.model_dump()}):
-        metrics = train_editor_lora(_train_triples(params), editor_base(params), paths.editor_lora_dir(),
+        metrics = train_editor_lora(train_triples(params), editor_base(params), paths.editor_lora_dir(),
                                     params.editor, seed=params.seed)
         write_metrics(paths.metrics_path("editor_lora", "lora"), metrics)
         return metrics
@@ -60,7 +60,7 @@ def editor_lora(params: Params) -> dict:
 @task(name="editor_susie")
 def editor_susie(params: Params) -> dict:
     with stage_run(params, "editor_susie", "editor_susie"):
-        metrics = train_susie(_train_triples(params), editor_base(params), paths.editor_susie_dir(), params.editor,
+        metrics = train_susie(train_triples(params), editor_base(params), paths.editor_susie_dir(), params.editor,
                               seed=params.seed)
         write_metrics(paths.metrics_path("editor_susie", "susie"), metrics)
         return metrics

@@ -21,7 +21,7 @@ from gift_core.editor.filter import save_scorer, train_scorer
 from gift_core.editor.sources import SourceContext, build_source
 from gift_core.evaluate import eval_specs
 from gift_core.goals import episode_requests, generate_goals, save_goal_index, seconds_per_goal
-from tasks.editor import _train_triples, editor_base
+from tasks.editor import train_triples, editor_base
 from tasks.evaluate import shard
 from tasks.runners import task_runner
 from tasks.tracking import stage_run, write_metrics
@@ -49,7 +49,7 @@ def goal_scorer(params: Params) -> dict:
     """ours_filtered's scorer, trained on every benchmark's training triples (the editor's training set)."""
     f = params.goals.filter
     with stage_run(params, "goal_scorer", "goal_scorer", log_params=f.model_dump()):
-        triples = _train_triples(params)
+        triples = train_triples(params)
         scorer, metrics = train_scorer(triples.first, triples.last, triples.instructions, triples.tasks, f.hidden,
                                        f.steps, f.lr, params.seed)
         save_scorer(scorer, goal_scorer_dir())
