@@ -43,12 +43,15 @@ pipeline: setup
 
 # TESTS picks what to run, e.g. make test TESTS="tests/test_report.py -k rows"
 TESTS ?= tests
+# pytest-xdist workers (one per core); the smoke pipeline's tests share one worker (tests/conftest.py)
+TEST_WORKERS ?= auto
+PYTEST = $(RUN) python -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --dist loadgroup
 
 test: setup
-	$(RUN) python -m pytest -q -p no:cacheprovider $(TESTS)
+	$(PYTEST) $(TESTS)
 
 test-fast: setup
-	$(RUN) python -m pytest -q -m "not slow" $(TESTS)
+	$(PYTEST) -m "not slow" $(TESTS)
 
 bench: setup
 	@for b in bench/*.py; do echo "== $$b"; $(RUN) python $$b || exit 1; done

@@ -101,7 +101,7 @@ def dvc_repro(stage: str, force: bool = False) -> dict:
         raise StageFailed(f"dvc repro {stage} exited {code} (log: {log}):\n{text[-3000:]}")
     logger.info("dvc repro %s: %.1f s\n%s", stage, seconds, text[-800:])
     # `ran` / `restored` are for the terminal; what decides for the dependents is `changed`, read from dvc.lock
-    return {"stage": stage, "seconds": seconds, "ran": "Running stage" in text,
+    return {"stage": stage, "seconds": seconds, "started": wall, "ran": "Running stage" in text,
             "restored": "is cached - skipping run" in text, "changed": locked_outs(stage) != before,
             "log": str(log)}
 
@@ -141,6 +141,26 @@ def readable_log(text: str) -> str:
 def duration_path(stage: str) -> Path:
     """logs/stages/STAGE.json: the wall seconds of the stage's last `dvc repro` that ran its command."""
     return LOG_DIR / f"{stage}.json"
+
+
+PIPELINE_TIMES = Path("logs") / "pipeline.json"
+
+
+def record_pipeline_times(results: list[dict], targets, jobs: int, process_started: float,
+                          ended: float | None = None) -> dict | None:
+    """logs/pipeline.json, for `gift plan`: a finished pipeline's wall time outside its stages, i.e. the start-up
+    before the first stage (imports, Prefect, MLflow, the zygote's preload, `dvc status`) and the wrap-up after
+    the last. Nothing is written when no stage ran (a cached no-op says nothing about a real run)."""
+    spans = [(r["started"], r["started"] + r["seconds"]) for r in results if r.get("ran") and "started" in r]
+    if not spans:
+        return None
+    ended = time.time() if ended is None else ended
+    first, last = min(s for s, _ in spans), max(e for _, e in spans)
+    record = {"targets": targets or "all", "jobs": jobs, "stages_ran": len(spans), "wall_seconds": ended - process_started,
+              "start_up_seconds": first - process_started, "wrap_up_seconds": max(ended - last, 0.0),
+              "process_started": process_started, "ended": ended}
+    write_file(PIPELINE_TIMES, json.dumps(record, indent=1))
+    return record
 
 
 def stage_graph(targets: list[str] | None = None, root: str = ".") -> dict[str, set[str]]:

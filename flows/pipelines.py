@@ -15,7 +15,7 @@ from typing import Callable
 
 from prefect import flow
 
-from flows.dvc_tasks import StageFailed, ablation_targets, default_jobs, repro, summary
+from flows.dvc_tasks import StageFailed, ablation_targets, default_jobs, record_pipeline_times, repro, summary
 from gift_core.config import load_params
 from tasks.stage_flows import end_unfinished_children, exported_flow_run
 from tasks.tracking import pipeline_run
@@ -57,8 +57,22 @@ def run_stages(targets: list[str] | None, profile: str | None, jobs: int | None 
     except StageFailed as failure:
         _tell(summary(failure.results, failure.failed, failure.not_run))
         raise
+    record_pipeline_times(results, targets, settings["jobs"], _pipeline_started())
     _tell(summary(results))
     return results
+
+
+def _pipeline_started() -> float:
+    """When this pipeline started, wall clock: its process (`gift pipeline`: imports and Prefect's start-up count),
+    or its flow run when a served process runs it as a deployment."""
+    import psutil
+    from prefect.context import FlowRunContext
+
+    context = FlowRunContext.get()
+    run = context.flow_run if context else None
+    if run is not None and run.deployment_id is not None and run.start_time is not None:
+        return run.start_time.timestamp()
+    return psutil.Process().create_time()
 
 
 def _tell(line: str) -> None:

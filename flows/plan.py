@@ -5,7 +5,8 @@ at once (what `gift pipeline` runs by default), a stage starts once every stage 
 and of the ready stages the one `ready_stages` puts first (most stages downstream) starts first. Each stage
 takes the wall seconds its last `dvc repro` took (logs/stages/STAGE.json, written by the scheduler), so the
 prediction holds for the machine and the stage concurrency those seconds were measured on; a stage that used
-more cores than its slot (an evaluate stage's `evaluate.workers`) is not stretched or shrunk.
+more cores than its slot (an evaluate stage's `evaluate.workers`) is not stretched or shrunk. The wall time adds
+the pipeline's own start-up and wrap-up as the last finished `gift pipeline` measured them (logs/pipeline.json).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from flows.dvc_tasks import downstream_counts, duration_path, ready_stages
+from flows.dvc_tasks import PIPELINE_TIMES, downstream_counts, duration_path, ready_stages
 
 
 @dataclass
@@ -79,18 +80,32 @@ def measured_seconds(stages, root: str | Path = ".") -> tuple[dict[str, float], 
     return seconds, missing
 
 
-def report(needs: dict[str, set[str]], seconds: dict[str, float], missing: list[str], cores: list[int]) -> str:
-    """The predicted makespan on each number of cores and its critical path, as `gift plan` prints them."""
+def measured_overhead(root: str | Path = ".") -> dict | None:
+    """The last finished pipeline's start-up and wrap-up (logs/pipeline.json), or None if none was recorded."""
+    path = Path(root) / PIPELINE_TIMES
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def report(needs: dict[str, set[str]], seconds: dict[str, float], missing: list[str], cores: list[int],
+           overhead: dict | None = None) -> str:
+    """The predicted makespan on each number of cores and its critical path, as `gift plan` prints them; with
+    `overhead` (measured_overhead), the wall time too."""
     total = sum(seconds.get(stage, 0.0) for stage in needs)
     unlimited = simulate(needs, seconds, len(needs) or 1)
     lines = [f"{len(needs)} stages, {total / 60:.1f} stage-minutes measured (logs/stages/*.json); the longest "
              f"dependency chain alone takes {unlimited.makespan / 60:.1f} min (unlimited cores)"]
     if missing:
         lines.append(f"not measured, counted as 0 s ({len(missing)}): {', '.join(missing)}")
+    extra = overhead["start_up_seconds"] + overhead["wrap_up_seconds"] if overhead else None
+    if overhead:
+        lines.append(f"plus {overhead['start_up_seconds'] / 60:.1f} min start-up and {overhead['wrap_up_seconds'] / 60:.1f} "
+                     f"min wrap-up, as the last pipeline ({overhead['targets']}, {overhead['jobs']} jobs) measured them "
+                     f"({PIPELINE_TIMES})")
     for n in cores:
         schedule = simulate(needs, seconds, n)
-        lines.append(f"{n} cores: {schedule.makespan / 60:.1f} min predicted, {total / max(schedule.makespan, 1e-9):.2f} "
-                     f"stages at once on average")
+        wall = f", {(schedule.makespan + extra) / 60:.1f} min wall" if extra is not None else ""
+        lines.append(f"{n} cores: {schedule.makespan / 60:.1f} min of stages predicted{wall}, "
+                     f"{total / max(schedule.makespan, 1e-9):.2f} stages at once on average")
         path = [f"{stage} {seconds.get(stage, 0.0) / 60:.1f}" + (" (after a core freed)" if why == "core" else "")
                 for stage, why in schedule.critical_path()]
         lines.append("  critical path (min): " + " -> ".join(path))

@@ -276,11 +276,11 @@ def plan(targets: list[str] = typer.Argument(None, help="dvc targets (default: e
     """Predict how long `targets` take on N cores: the pipeline's scheduler replayed over the DVC DAG with
     every stage's last measured wall time (logs/stages/STAGE.json), and the critical path (flows/plan.py)."""
     from flows.dvc_tasks import default_jobs, stage_graph
-    from flows.plan import measured_seconds, report
+    from flows.plan import measured_overhead, measured_seconds, report
 
     needs = stage_graph(targets or None)
     seconds, missing = measured_seconds(needs)
-    typer.echo(report(needs, seconds, missing, cores or [default_jobs()]))
+    typer.echo(report(needs, seconds, missing, cores or [default_jobs()], measured_overhead()))
 
 
 def covered_seconds(spans: list[tuple[float, float]]) -> float:

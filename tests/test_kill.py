@@ -1,22 +1,39 @@
-"""kill -9: `dvc repro` of the smoke pipeline's editor-goal evaluation (dataset, editor, goals, pretrain, GIFT
-fine-tune, evaluation: every kind of write) SIGKILLed at each of its kill points (no handler runs) and run again each
-time ends with the metrics of an uninterrupted run (the `smoke` fixture) and no partial file anywhere."""
+"""kill -9: `dvc repro` of the smoke pipeline's editor-goal evaluation (dataset, goals, pretrain, GIFT fine-tune,
+evaluation: every kind of write) SIGKILLed at each of its kill points (no handler runs) and run again each time ends
+with the metrics of an uninterrupted run (the `smoke` fixture) and no partial file anywhere.
+
+It runs in a copy of the finished smoke repo with the outputs of the stages that hold a kill point deleted (and no
+run-cache), so those stages run from scratch while the editor chain, which holds none, stays up to date."""
 
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from pathlib import Path
 
 import pytest
 
-from smoke_repo import kill_group, make_smoke_repo, run, spawn_group, stage_metrics
+from flows.dvc_tasks import locked_outs
+from smoke_repo import kill_group, run, spawn_group, stage_metrics
 
 pytestmark = pytest.mark.slow
 
 OUTPUT_DIRS = ("data", "models", "goals", "metrics")
-TARGET = "evaluate_editor@mini-cogact-tabletop-ours"   # 9 of the smoke pipeline's 24 stages, one evaluation
+TARGET = "evaluate_editor@mini-cogact-tabletop-ours"   # 11 of the smoke pipeline's 25 stages
 LEFTOVER_MARKS = (".partial-", ".tmp-", ".old")
+# the stages that hold a kill point, and the two between them: their outputs are deleted, so they run again
+RERUN = ("make_dataset@tabletop", "split@tabletop", "pretrain@mini-cogact-tabletop", "goals@ours",
+         "finetune@mini-cogact-gift-tabletop", TARGET)
+
+
+def copy_without_rerun_outputs(smoke_repo: Path, repo: Path) -> None:
+    shutil.copytree(smoke_repo, repo, symlinks=True, ignore=shutil.ignore_patterns(".prefect"))   # server's own
+    shutil.rmtree(repo / ".dvc" / "cache" / "runs")   # no restore from the run-cache: the stages must run
+    for stage in RERUN:
+        for out in locked_outs(stage, repo / "dvc.lock"):
+            path = repo / out["path"]
+            shutil.rmtree(path) if path.is_dir() else path.unlink()
 
 
 def leftovers(repo: Path) -> list[str]:
@@ -51,7 +68,9 @@ def test_sigkill_at_several_points_then_repro_matches_an_uninterrupted_run(smoke
     """Each `dvc repro` is killed at the first kill point not yet tried that it reaches (whatever DVC's stage
     order), until every point was tried or a repro ran to the end."""
     repo = tmp_path / "repo"
-    env = {**make_smoke_repo(repo), "PREFECT_API_URL": smoke["api_url"], "PYTHONUNBUFFERED": "1"}  # log lines at once
+    copy_without_rerun_outputs(smoke["repo"], repo)
+    env = {**smoke["server_env"], "PYTHONPATH": str(repo), "PREFECT_HOME": str(repo / ".prefect"),
+           "PYTHONUNBUFFERED": "1"}   # log lines at once
     started, report, remaining = time.perf_counter(), [], list(KILL_POINTS)
     while remaining:
         log = tmp_path / f"repro-{len(report)}.log"
@@ -70,11 +89,15 @@ def test_sigkill_at_several_points_then_repro_matches_an_uninterrupted_run(smoke
         remaining.remove(reached)
         report.append({"point": name, "left": leftovers(repo)})
     final = run(["dvc", "repro", TARGET], repo, env, timeout=1200)
+    ran = {line.split("'")[1] for log in sorted(tmp_path.glob("repro-*.log")) for line in log.read_text().splitlines()
+           + final.stdout.splitlines() if line.startswith("Running stage")}
     seconds = time.perf_counter() - started
-    summary = {"seconds": round(seconds, 1), "kills": report, "not_reached": [p[0] for p in remaining]}
+    summary = {"seconds": round(seconds, 1), "kills": report, "not_reached": [p[0] for p in remaining],
+               "ran": sorted(ran)}
     print(json.dumps(summary, indent=1))
     (tmp_path / "kill-report.json").write_text(json.dumps(summary, indent=1))
     assert not remaining, f"kill points never reached: {summary['not_reached']} (killed at: {report})"
+    assert set(RERUN) <= ran, summary
     assert "Running stage" not in run(["dvc", "repro", TARGET], repo, env).stdout, final.stdout   # all done
     assert leftovers(repo) == [], leftovers(repo)
     metrics = stage_metrics(repo)

@@ -52,17 +52,33 @@ def family(request):
 
 
 @pytest.fixture(scope="module")
-def base_dir(dataset_root, family):
-    torch.manual_seed(0)
-    base = build_base(family, "scratch", dataset_root, dataset_root.parent / f"tokenizer-{family}")
-    return base.save_pretrained(dataset_root.parent / f"base-{family}")
+def built(dataset_root):
+    """(family, "base" | "gift") -> its folder, each built once per module. A dict, not module-scoped fixtures of
+    `family`: a pytest-xdist worker gets the two families' tests in any order, and pytest then served a test of
+    one family the other family's cached base."""
+    folders = {}
+
+    def folder(family: str, kind: str) -> Path:
+        if (family, kind) not in folders:
+            if kind == "base":
+                torch.manual_seed(0)
+                base = build_base(family, "scratch", dataset_root, dataset_root.parent / f"tokenizer-{family}")
+                folders[family, kind] = base.save_pretrained(dataset_root.parent / f"base-{family}")
+            else:
+                folders[family, kind] = dataset_root.parent / f"gift-{family}"
+                convert_to_gift(folder(family, "base"), folders[family, kind])
+        return folders[family, kind]
+    return folder
 
 
-@pytest.fixture(scope="module")
-def gift_dir(base_dir, family):
-    out = base_dir.parent / f"gift-{family}"
-    convert_to_gift(base_dir, out)
-    return out
+@pytest.fixture
+def base_dir(built, family):
+    return built(family, "base")
+
+
+@pytest.fixture
+def gift_dir(built, family):
+    return built(family, "gift")
 
 
 @pytest.fixture(scope="module")

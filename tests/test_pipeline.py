@@ -82,6 +82,16 @@ def test_goals_fan_out_over_mapped_shards(smoke):
     assert metrics["shards"] == 2 and metrics["episodes"] == 4 and metrics["generated"] == 4, metrics
 
 
+def test_the_pipeline_records_its_start_up_for_the_plan(smoke):
+    """logs/pipeline.json: the wall time outside the stages of the `gift pipeline` the fixture timed."""
+    record = json.loads((smoke["repo"] / "logs" / "pipeline.json").read_text())
+    stages = len(list((smoke["repo"] / "logs" / "stages").glob("*.json")))   # every stage ran once
+    assert record["targets"] == "all" and record["stages_ran"] == stages, (record, stages)
+    assert 0.9 * smoke["seconds"] <= record["wall_seconds"] <= smoke["seconds"], (record, smoke["seconds"])
+    assert 0 < record["start_up_seconds"] and 0 <= record["wrap_up_seconds"]
+    assert record["start_up_seconds"] + record["wrap_up_seconds"] < record["wall_seconds"]
+
+
 def test_second_repro_is_a_no_op(smoke):
     result = _run(["dvc", "repro"], smoke["repo"], smoke["server_env"])
     assert "Running stage" not in result.stdout, result.stdout

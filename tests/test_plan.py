@@ -68,3 +68,21 @@ def measured_span(stages, duration_path) -> float:
     """Wall seconds from the first stage's start to the last one's end, from the scheduler's records."""
     records = [json.loads(duration_path(stage).read_text()) for stage in stages]
     return max(r["started"] + r["seconds"] for r in records) - min(r["started"] for r in records)
+
+
+def test_the_wall_time_adds_the_measured_start_up_and_wrap_up(tmp_path, monkeypatch):
+    from flows.dvc_tasks import PIPELINE_TIMES, record_pipeline_times
+    from flows.plan import measured_overhead, report
+
+    monkeypatch.chdir(tmp_path)
+    ran = [{"stage": "z", "ran": True, "started": 100.0, "seconds": 1.0},
+           {"stage": "a", "ran": True, "started": 100.5, "seconds": 3.0},
+           {"stage": "y", "ran": False, "started": 90.0, "seconds": 0.2}]   # up to date: not a stage span
+    assert record_pipeline_times(ran[2:], None, 2, process_started=40.0, ended=200.0) is None   # a cached no-op
+    assert not PIPELINE_TIMES.exists()
+    record = record_pipeline_times(ran, None, 2, process_started=40.0, ended=110.0)
+    assert (record["start_up_seconds"], record["wrap_up_seconds"], record["wall_seconds"]) == (60.0, 6.5, 70.0)
+    assert measured_overhead() == json.loads(PIPELINE_TIMES.read_text()) == record
+    lines = report(NEEDS, {k: 60 * v for k, v in SECONDS.items()}, [], [2], measured_overhead()).splitlines()
+    assert "plus 1.0 min start-up and 0.1 min wrap-up" in lines[1]
+    assert lines[2].startswith("2 cores: 5.0 min of stages predicted, 6.1 min wall"), lines
