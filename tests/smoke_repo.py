@@ -30,6 +30,11 @@ def copy_checkout(dest: Path) -> None:
             shutil.copy2(source, dest / name)
 
 
+def copy_finished_repo(repo: Path, dest: Path) -> None:
+    """A copy of a finished smoke repo (outputs, DVC cache, git) without its Prefect home, which is the server's."""
+    shutil.copytree(repo, dest, symlinks=True, ignore=shutil.ignore_patterns(".prefect"))
+
+
 def register_stage(repo: Path, name: str, body: str) -> None:
     """A stage module tasks/<name>.py in the copy, listed in its tasks/cli.py STAGES (as a real stage is)."""
     (repo / "tasks" / f"{name}.py").write_text(body)

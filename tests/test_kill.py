@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from flows.dvc_tasks import locked_outs
-from smoke_repo import kill_group, run, spawn_group, stage_metrics
+from smoke_repo import copy_finished_repo, kill_group, run, spawn_group, stage_metrics
 
 pytestmark = pytest.mark.slow
 
@@ -28,7 +28,7 @@ RERUN = ("make_dataset@tabletop", "split@tabletop", "pretrain@mini-cogact-tablet
 
 
 def copy_without_rerun_outputs(smoke_repo: Path, repo: Path) -> None:
-    shutil.copytree(smoke_repo, repo, symlinks=True, ignore=shutil.ignore_patterns(".prefect"))   # server's own
+    copy_finished_repo(smoke_repo, repo)
     shutil.rmtree(repo / ".dvc" / "cache" / "runs")   # no restore from the run-cache: the stages must run
     for stage in RERUN:
         for out in locked_outs(stage, repo / "dvc.lock"):

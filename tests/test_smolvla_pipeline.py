@@ -7,12 +7,11 @@ smolvla rows ran the same way by hand (README, SmolVLA); goal_info's lerobot bod
 from __future__ import annotations
 
 import json
-import shutil
 
 import pytest
 import yaml
 
-from smoke_repo import run
+from smoke_repo import copy_finished_repo, run
 
 pytestmark = pytest.mark.slow   # three stage processes on top of the `smoke` fixture (tests/conftest.py)
 
@@ -21,7 +20,7 @@ CHAIN = ("pretrain@smolvla-tabletop", "finetune@smolvla-gift-tabletop", "evaluat
 
 def test_smolvla_runs_through_finetune_and_evaluate_in_dvc(smoke, tmp_path):
     repo = tmp_path / "repo"
-    shutil.copytree(smoke["repo"], repo, symlinks=True, ignore=shutil.ignore_patterns(".prefect"))   # server's own
+    copy_finished_repo(smoke["repo"], repo)
     params = yaml.safe_load((repo / "params.yaml").read_text())
     params["backbones"] = [*params["backbones"], "smolvla"]
     (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
