@@ -294,18 +294,23 @@ def covered_seconds(spans: list[tuple[float, float]]) -> float:
 
 
 def runs_view_url(base: str, experiment_id: str) -> str:
-    """MLflow 3 opens an experiment in its GenAI view; this is the classic runs table."""
-    return f"{base}/#/experiments/{experiment_id}/runs?workflowType=machine_learning"
+    """MLflow 3 opens an experiment in its GenAI view; this is the classic runs table, in gift's saved view
+    (tasks.tracking.save_runs_views)."""
+    from tasks.tracking import RUNS_VIEW_KEY
+
+    return (f"{base}/#/experiments/{experiment_id}/runs?workflowType=machine_learning"
+            f"&viewStateShareKey={RUNS_VIEW_KEY}")
 
 
 @app.command()
 def ui(port: int = typer.Option(5000), host: str = typer.Option("127.0.0.1"),
        params_file: Optional[str] = typer.Option(None, "--params")):
     """The MLflow UI for browsing (one worker, no job execution), and the link to the runs view."""
-    from tasks.tracking import configure
+    from tasks.tracking import configure, save_runs_views
 
     params = _load(params_file, None)
     experiment_id = configure(params)
+    save_runs_views(experiment_id)
     typer.echo(f"MLflow runs view: {runs_view_url(f'http://{host}:{port}', experiment_id)}")
     os.environ["MLFLOW_SERVER_ENABLE_JOB_EXECUTION"] = "false"
     os.execvp("mlflow", ["mlflow", "ui", "--backend-store-uri", params.tracking.uri, "--host", host,

@@ -13,6 +13,7 @@ import os
 import re
 import sqlite3
 import subprocess
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -27,6 +28,22 @@ PARENT_ENV = "GIFT_MLFLOW_PARENT_RUN"
 # Prefect tags (tasks/stage_flows.py): goal_source / goal_seed (the goals a run reads or makes), data_seed
 # (the demonstrations' seed), eval_seeds (`evaluation` or `validation`: the rollout seed range).
 AXES = ("backbone", "variant", "benchmark", "goal_source", "goal_seed", "eval_seeds", "uses_goal")
+
+# MLflow 3's saved views are experiment tags (`mlflow.sharedViewState.<key>`, the UI's "Save as new view").
+# gift's: the run name column wide enough for a stage run's name, and the columns that tell stage runs apart
+# (MLflow's default shows Source, Models and Dataset, and cuts names at 190 px). `gift ui` opens the first.
+SAVED_VIEW_TAG = "mlflow.sharedViewState."
+RUN_NAME_COLUMN = "attributes.`Run Name`"
+RUN_NAME_WIDTH = 460   # px: `gift: evaluate-mini-cogact-tabletop-ours_filtered-42` under its parent
+RUNS_VIEW_COLUMNS = ("tags.`stage`", *(f"params.`{axis}`" for axis in ("variant", "backbone", "benchmark",
+                                                                       "goal_source", "goal_seed")),
+                     "metrics.`success/VM`", "metrics.`success/VA`", "metrics.`success/mean`")
+BY_STAGE = {"aggregateFunction": "average", "groupByKeys": [{"mode": "tag", "groupByData": "stage"}]}
+RUNS_VIEWS = {   # key -> (name, what it adds to the columns)
+    "gift-stage-runs": ("gift: stage runs", {}),                           # nested under their pipeline run
+    "gift-runs-by-stage": ("gift: runs by stage", {"groupBy": BY_STAGE}),  # every pipeline's, one group a stage
+}
+RUNS_VIEW_KEY = next(iter(RUNS_VIEWS))
 
 
 def git_commit() -> str:
@@ -107,7 +124,28 @@ def create_experiment(uri: str, name: str) -> str:
         with sqlite3.connect(sqlite_path(uri)) as db:
             db.execute("UPDATE experiments SET artifact_location = ? WHERE experiment_id = ?",
                        (root, int(experiment_id)))
+    save_runs_views(experiment_id)
     return experiment_id
+
+
+def runs_view_state(key: str = RUNS_VIEW_KEY) -> dict:
+    """A saved view's state: MLflow merges it over its defaults (the runs page's ui state keys)."""
+    return {"selectedColumns": list(RUNS_VIEW_COLUMNS), "columnOrder": [RUN_NAME_COLUMN, *RUNS_VIEW_COLUMNS],
+            "columnWidths": {RUN_NAME_COLUMN: RUN_NAME_WIDTH}, **RUNS_VIEWS[key][1]}
+
+
+def save_runs_views(experiment_id: str) -> None:
+    """Write gift's saved runs views into the experiment (a view again only when its state changed)."""
+    client = mlflow.MlflowClient()
+    tags = client.get_experiment(experiment_id).tags
+    for key, (name, _) in RUNS_VIEWS.items():
+        state = json.dumps(runs_view_state(key), sort_keys=True)
+        old = json.loads(tags[SAVED_VIEW_TAG + key]) if SAVED_VIEW_TAG + key in tags else None
+        if old and old.get("state") == state:
+            continue
+        now = int(time.time() * 1000)
+        envelope = {"name": name, "createdAt": old["createdAt"] if old else now, "updatedAt": now, "state": state}
+        client.set_experiment_tag(experiment_id, SAVED_VIEW_TAG + key, json.dumps(envelope))
 
 
 def _flatten(prefix: str, value, out: dict) -> dict:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import sqlite3
@@ -14,7 +15,9 @@ from typer.testing import CliRunner
 
 from gift_core.config import load_params
 from tasks.cli import app
-from tasks.tracking import pipeline_run, stage_run, write_metrics
+from tasks.cli import runs_view_url
+from tasks.tracking import (RUN_NAME_COLUMN, RUN_NAME_WIDTH, RUNS_VIEW_KEY, RUNS_VIEWS, SAVED_VIEW_TAG, configure, pipeline_run,
+                            save_runs_views, stage_run, write_metrics)
 
 ROOT = Path(__file__).resolve().parent.parent
 STORE = "sqlite:///mlflow/mlflow.db"   # the default params' store, relative to the clone
@@ -84,6 +87,30 @@ def test_axes_are_params_and_settings_are_not_metrics(clone):
         assert run.data.params[key] == value and key not in run.data.metrics
     assert run.data.tags["goal_source"] == "gt" and run.data.tags["uses_goal"] == "false"
     assert run.data.metrics["settings.visual_matching.success_mean"] == 0.5
+
+
+def saved_view(client: MlflowClient, experiment_id: str, key: str = RUNS_VIEW_KEY) -> tuple[dict, dict]:
+    envelope = json.loads(client.get_experiment(experiment_id).tags[SAVED_VIEW_TAG + key])
+    return envelope, json.loads(envelope["state"])
+
+
+def test_a_new_experiment_holds_the_saved_runs_views_that_gift_ui_opens(clone):
+    experiment_id = configure(load_params())
+    client = MlflowClient(STORE)
+    grouped = saved_view(client, experiment_id, "gift-runs-by-stage")[1]["groupBy"]
+    assert grouped["groupByKeys"] == [{"mode": "tag", "groupByData": "stage"}] and len(RUNS_VIEWS) == 2
+    envelope, state = saved_view(client, experiment_id)
+    assert envelope["name"] == "gift: stage runs" and isinstance(envelope["createdAt"], int)
+    assert state["columnWidths"][RUN_NAME_COLUMN] == RUN_NAME_WIDTH and state["columnOrder"][0] == RUN_NAME_COLUMN
+    assert "params.`variant`" in state["selectedColumns"] and "metrics.`success/VM`" in state["selectedColumns"]
+    assert f"viewStateShareKey={RUNS_VIEW_KEY}" in runs_view_url("http://127.0.0.1:5000", experiment_id)
+    save_runs_views(experiment_id)   # unchanged: not rewritten
+    assert saved_view(client, experiment_id)[0] == envelope
+    stale = {**envelope, "state": json.dumps({"selectedColumns": []}), "updatedAt": 1}   # an older gift's view
+    client.set_experiment_tag(experiment_id, SAVED_VIEW_TAG + RUNS_VIEW_KEY, json.dumps(stale))
+    save_runs_views(experiment_id)
+    rewritten, state_now = saved_view(client, experiment_id)
+    assert state_now == state and rewritten["createdAt"] == envelope["createdAt"] and rewritten["updatedAt"] > 1
 
 
 def test_timing_defaults_to_the_newest_pipeline_run_with_stages(clone):
@@ -177,3 +204,23 @@ def test_one_vocabulary_in_mlflow_params_tags_and_prefect_tags(smoke, monkeypatc
         in_mlflow = {(r.data.tags["goal_source"], r.data.tags["goal_seed"])
                      for r in runs if r.data.tags["stage"] == stage}
         assert tagged[stage] == in_mlflow, stage
+
+
+@pytest.mark.slow   # reads the runs of the smoke pipeline
+def test_the_saved_runs_view_shows_what_the_stage_runs_log_and_fits_their_names(smoke):
+    """Every column of gift's saved view is a param, metric or tag that the smoke pipeline's runs logged, and
+    the run name column fits the longest run name (about 7.5 px a character at the UI's 13 px font, plus the
+    nested run's indent, expander and colour dot)."""
+    client = MlflowClient(tracking_uri=f"sqlite:///{smoke['repo'] / 'mlflow' / 'mlflow.db'}")
+    experiment = client.get_experiment_by_name("gift")
+    _, state = saved_view(client, experiment.experiment_id)
+    runs = client.search_runs([experiment.experiment_id], max_results=1000)
+    logged = {"params": set(), "metrics": set(), "tags": set()}
+    for run in runs:
+        for kind in logged:
+            logged[kind] |= set(getattr(run.data, kind))
+    for column in state["selectedColumns"]:
+        kind, key = column.split(".", 1)
+        assert key.strip("`") in logged[kind], column
+    longest = max(len(run.info.run_name) for run in runs)
+    assert longest * 7.5 + 60 <= state["columnWidths"][RUN_NAME_COLUMN], longest
