@@ -34,6 +34,26 @@ def pytest_collection_modifyitems(items):
 
 
 @pytest.fixture(scope="session")
+def prefect_api(tmp_path_factory):
+    """One Prefect server per test process (a database of its own), for every module that needs one: a server
+    start costs ~20 s of CPU. Yields its API URL; the smoke pipeline's server is its own (`smoke`)."""
+    from tasks.prefect_server import drain_workers, free_port, start_server, wait_for_server
+
+    port, home = free_port(), tmp_path_factory.mktemp("prefect")
+    with pytest.MonkeyPatch.context() as patch:   # not the caller's .prefect
+        patch.setenv("PREFECT_HOME", str(home))
+        server = start_server(port, str(home / "server.log"))
+    url = f"http://127.0.0.1:{port}/api"
+    try:
+        wait_for_server(url, process=server)
+        yield url
+        drain_workers()   # the logs and events still queued for it, before it stops
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+
+
+@pytest.fixture(scope="session")
 def smoke(tmp_path_factory):
     """The smoke pipeline run once per session (`python -m tasks.cli pipeline` in a fresh smoke repo, with a
     Prefect server); shared by test_pipeline.py and test_kill.py."""

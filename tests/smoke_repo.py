@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
 import sys
+import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -33,6 +36,26 @@ def copy_checkout(dest: Path) -> None:
 def copy_finished_repo(repo: Path, dest: Path) -> None:
     """A copy of a finished smoke repo (outputs, DVC cache, git) without its Prefect home, which is the server's."""
     shutil.copytree(repo, dest, symlinks=True, ignore=shutil.ignore_patterns(".prefect"))
+
+
+@contextmanager
+def zygote(repo: Path, env: dict):
+    """A zygote serving `repo`'s stage commands as `gift pipeline` starts one (tasks/zygote.py), so each stage
+    skips the ~10 CPU-seconds of imports; yields `env` with $GIFT_ZYGOTE, and at the end asserts how many
+    stage processes it forked (into `forked`, a list, for the caller's check)."""
+    from tasks.zygote import ENV_VAR, start_zygote
+
+    folder = tempfile.mkdtemp(prefix="gift-zygote-")   # a Unix socket path is at most 107 bytes
+    path, forked = os.path.join(folder, "socket"), []
+    process = start_zygote(path, cwd=repo, env=env, start_new_session=True, stderr=subprocess.PIPE, text=True)
+    try:
+        yield {**env, ENV_VAR: path}, forked
+    finally:
+        process.terminate()
+        report = process.communicate(timeout=30)[1]
+        shutil.rmtree(folder, ignore_errors=True)
+        match = re.search(r"zygote: (\d+) stage process", report)
+        forked.append(int(match[1]) if match else 0)
 
 
 def register_stage(repo: Path, name: str, body: str) -> None:

@@ -3,7 +3,9 @@ evaluation: every kind of write) SIGKILLed at each of its kill points (no handle
 with the metrics of an uninterrupted run (the `smoke` fixture) and no partial file anywhere.
 
 It runs in a copy of the finished smoke repo with the outputs of the stages that hold a kill point deleted (and no
-run-cache), so those stages run from scratch while the editor chain, which holds none, stays up to date."""
+run-cache), so those stages run from scratch while the editor chain, which holds none, stays up to date. The stages
+are forked from a zygote, as under `gift pipeline`: kill -9 of `dvc repro`'s group kills the zygote's child at once
+(its client's connection closes; tests/test_zygote.py), and no stage pays the imports again after each kill."""
 
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from flows.dvc_tasks import locked_outs
-from smoke_repo import copy_finished_repo, kill_group, run, spawn_group, stage_metrics
+from smoke_repo import copy_finished_repo, kill_group, run, spawn_group, stage_metrics, zygote
 
 pytestmark = pytest.mark.slow
 
@@ -71,31 +73,33 @@ def test_sigkill_at_several_points_then_repro_matches_an_uninterrupted_run(smoke
     copy_without_rerun_outputs(smoke["repo"], repo)
     env = {**smoke["server_env"], "PYTHONPATH": str(repo), "PREFECT_HOME": str(repo / ".prefect"),
            "PYTHONUNBUFFERED": "1"}   # log lines at once
-    started, report, remaining = time.perf_counter(), [], list(KILL_POINTS)
-    while remaining:
-        log = tmp_path / f"repro-{len(report)}.log"
-        before = sidecars(repo, "ours-42")
-        process = spawn_group(["dvc", "repro", TARGET], repo, env, log)
-        deadline, reached = time.time() + 900, None
-        while process.poll() is None and reached is None and time.time() < deadline:
-            reached = next((point for point in remaining if point[1](repo, log, before)), None)
-            time.sleep(0.05)
-        if reached is None:   # this repro ran to its end (or hung: then it is stopped and the final repro says why)
+    with zygote(repo, env) as (env, forked):
+        started, report, remaining = time.perf_counter(), [], list(KILL_POINTS)
+        while remaining:
+            log = tmp_path / f"repro-{len(report)}.log"
+            before = sidecars(repo, "ours-42")
+            process = spawn_group(["dvc", "repro", TARGET], repo, env, log)
+            deadline, reached = time.time() + 900, None
+            while process.poll() is None and reached is None and time.time() < deadline:
+                reached = next((point for point in remaining if point[1](repo, log, before)), None)
+                time.sleep(0.05)
+            if reached is None:   # this repro ran to its end (or hung: then it is stopped and the final repro says why)
+                kill_group(process)
+                break
+            name, _, delay = reached
+            time.sleep(delay)
             kill_group(process)
-            break
-        name, _, delay = reached
-        time.sleep(delay)
-        kill_group(process)
-        remaining.remove(reached)
-        report.append({"point": name, "left": leftovers(repo)})
-    final = run(["dvc", "repro", TARGET], repo, env, timeout=1200)
-    ran = {line.split("'")[1] for log in sorted(tmp_path.glob("repro-*.log")) for line in log.read_text().splitlines()
-           + final.stdout.splitlines() if line.startswith("Running stage")}
-    seconds = time.perf_counter() - started
-    summary = {"seconds": round(seconds, 1), "kills": report, "not_reached": [p[0] for p in remaining],
-               "ran": sorted(ran)}
-    print(json.dumps(summary, indent=1))
-    (tmp_path / "kill-report.json").write_text(json.dumps(summary, indent=1))
+            remaining.remove(reached)
+            report.append({"point": name, "left": leftovers(repo)})
+        final = run(["dvc", "repro", TARGET], repo, env, timeout=1200)
+        lines = [line for log in sorted(tmp_path.glob("repro-*.log")) for line in log.read_text().splitlines()]
+        ran = {line.split("'")[1] for line in lines + final.stdout.splitlines() if line.startswith("Running stage")}
+        seconds = time.perf_counter() - started
+        summary = {"seconds": round(seconds, 1), "kills": report, "not_reached": [p[0] for p in remaining],
+                   "ran": sorted(ran)}
+        print(json.dumps(summary, indent=1))
+        (tmp_path / "kill-report.json").write_text(json.dumps(summary, indent=1))
+    assert forked[0] >= len(RERUN), forked   # the stages ran in the zygote's children
     assert not remaining, f"kill points never reached: {summary['not_reached']} (killed at: {report})"
     assert set(RERUN) <= ran, summary
     assert "Running stage" not in run(["dvc", "repro", TARGET], repo, env).stdout, final.stdout   # all done

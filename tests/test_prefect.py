@@ -17,7 +17,7 @@ from prefect import flow, get_client
 from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterParentFlowRunId, LogFilter, LogFilterFlowRunId
 from prefect.settings import PREFECT_API_URL, temporary_settings
 
-from tasks.prefect_server import drain_workers, free_port, start_server, wait_for_server
+from tasks.prefect_server import drain_workers
 from tasks.stage_flows import exported_flow_run
 from smoke_repo import copy_checkout, register_stage
 
@@ -28,20 +28,11 @@ README = (ROOT / "README.md").read_text()
 
 
 @pytest.fixture(scope="module")
-def api_url(tmp_path_factory):
-    port, home = free_port(), tmp_path_factory.mktemp("prefect")
-    with pytest.MonkeyPatch.context() as patch:   # a database of its own, not the clone's .prefect
-        patch.setenv("PREFECT_HOME", str(home))
-        server = start_server(port, str(home / "server.log"))
-    url = f"http://127.0.0.1:{port}/api"
-    try:
-        wait_for_server(url, process=server)
-        with temporary_settings({PREFECT_API_URL: url}):
-            yield url
-            drain_workers()
-    finally:
-        server.terminate()
-        server.wait(timeout=30)
+def api_url(prefect_api):
+    """The session's Prefect server (tests/conftest.py), as this module's settings."""
+    with temporary_settings({PREFECT_API_URL: prefect_api}):
+        yield prefect_api
+        drain_workers()
 
 
 def stage_env(api_url: str) -> dict:

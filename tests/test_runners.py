@@ -15,7 +15,6 @@ from gift_core.policies import make_policy
 from policy_data import SMALL
 from tasks.evaluate import run_rollouts
 from tasks.goals import run_goal_shards
-from tasks.prefect_server import local_server
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,7 +31,7 @@ def with_runner(params, name: str):
 
 
 @pytest.mark.slow   # about 60-90 s on 2 cores: a Dask cluster, two Prefect flows per runner, spawned rollout workers
-def test_rollout_and_goal_shards_match_on_dask_and_threads(tmp_path):
+def test_rollout_and_goal_shards_match_on_dask_and_threads(prefect_api, tmp_path, monkeypatch):
     pytest.importorskip("prefect_dask")
     params = load_params(ROOT / "params.yaml", "smoke")
     assert params.evaluate.workers == 2
@@ -41,7 +40,8 @@ def test_rollout_and_goal_shards_match_on_dask_and_threads(tmp_path):
     make_policy("mini-cogact", **{**SMALL, "state_dim": 7}).save_pretrained(tmp_path / "policy")
     episodes = episode_requests(specs, params.dataset.image_size, progress=False)
     results = {}
-    with local_server() as api_url, temporary_settings({PREFECT_API_URL: api_url}):
+    monkeypatch.setenv("PREFECT_API_URL", prefect_api)   # the Dask workers' processes read it too
+    with temporary_settings({PREFECT_API_URL: prefect_api}):
         for runner in ("thread", "dask"):
             results[runner] = shard_results(with_runner(params, runner), tmp_path / runner, specs, episodes,
                                             tmp_path / "policy")

@@ -11,7 +11,7 @@ import json
 import pytest
 import yaml
 
-from smoke_repo import copy_finished_repo, run
+from smoke_repo import copy_finished_repo, run, zygote
 
 pytestmark = pytest.mark.slow   # three stage processes on top of the `smoke` fixture (tests/conftest.py)
 
@@ -25,7 +25,9 @@ def test_smolvla_runs_through_finetune_and_evaluate_in_dvc(smoke, tmp_path):
     params["backbones"] = [*params["backbones"], "smolvla"]
     (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
 
-    out = run(["dvc", "repro", CHAIN[-1]], repo, smoke["server_env"]).stdout
+    with zygote(repo, smoke["server_env"]) as (env, forked):   # forked as under `gift pipeline`
+        out = run(["dvc", "repro", CHAIN[-1]], repo, env).stdout
+    assert forked == [len(CHAIN)], forked
     ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
     assert ran == set(CHAIN), ran      # the mini-cogact stages stay cached
 

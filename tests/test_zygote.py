@@ -192,9 +192,9 @@ def test_sigterm_to_the_client_reaches_the_stage_group_and_its_exit_code_comes_b
 
 
 @pytest.mark.slow   # 58 s of CPU (260 s wall at load 7 on 2 cores): a Prefect server, the preload, two stages
-def test_pipeline_runs_its_stages_in_the_zygote(tmp_path):
+def test_pipeline_runs_its_stages_in_the_zygote(prefect_api, tmp_path):
     repo = tmp_path / "repo"
-    env = make_smoke_repo(repo)
+    env = {**make_smoke_repo(repo), "PREFECT_API_URL": prefect_api}   # the session's server: no start of its own
     env.pop("GIFT_ZYGOTE", None)
     result = run(CLI + ["pipeline", "split@tabletop"], repo, env, timeout=600)
     assert result.stdout.count("Running stage") == 2, result.stdout   # make_dataset@tabletop, split@tabletop
