@@ -27,10 +27,12 @@ def pytest_configure(config):
 
 def pytest_collection_modifyitems(items):
     """Under pytest-xdist (`make test` runs one worker per core, --dist loadgroup) every test of the `smoke` fixture
-    runs on one worker, so the smoke pipeline runs once."""
-    for item in items:
-        if "smoke" in getattr(item, "fixturenames", ()):
-            item.add_marker(pytest.mark.xdist_group("smoke"))
+    runs on one worker, so the smoke pipeline runs once. They come first: their worker starts the smoke pipeline
+    (~12 min of tests in one chain) at once, and takes other tests once it is done."""
+    smoke = [item for item in items if "smoke" in getattr(item, "fixturenames", ())]
+    for item in smoke:
+        item.add_marker(pytest.mark.xdist_group("smoke"))
+    items[:] = smoke + [item for item in items if item not in smoke]
 
 
 @pytest.fixture(scope="session")

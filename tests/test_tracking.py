@@ -219,8 +219,14 @@ def test_the_saved_runs_view_shows_what_the_stage_runs_log_and_fits_their_names(
     for run in runs:
         for kind in logged:
             logged[kind] |= set(getattr(run.data, kind))
+    from gift_core.config import setting_initials
+    from gift_core.sim.base import SETTINGS
+
+    headline = {f"success/{setting_initials(s)}" for s in SETTINGS} | {"success/mean"}   # the smoke runs one setting
     for column in state["selectedColumns"]:
         kind, key = column.split(".", 1)
-        assert key.strip("`") in logged[kind], column
+        key = key.strip("`")
+        assert key in logged[kind] or (kind == "metrics" and key in headline), column
+    assert {"success/VM", "success/mean"} <= logged["metrics"]
     longest = max(len(run.info.run_name) for run in runs)
     assert longest * 7.5 + 60 <= state["columnWidths"][RUN_NAME_COLUMN], longest
