@@ -21,6 +21,8 @@ import signal
 import subprocess
 import threading
 import time
+from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from pathlib import Path
 
 from prefect import get_run_logger, task
@@ -200,9 +202,10 @@ def default_jobs() -> int:
     return int(value)
 
 
-def repro(targets: list[str] | None = None, jobs: int | None = None, force: bool = False) -> list[dict]:
+def repro(targets: list[str] | None = None, jobs: int | None = None, force: bool = False,
+          while_running: Callable[[], AbstractContextManager] = nullcontext) -> list[dict]:
     """Bring `targets` (default: every stage) up to date, running up to `jobs` stages at once (see the module
-    docstring). Call it inside a flow. Returns one record per stage (`ran` False for the up-to-date ones).
+    docstring). Call it inside a flow. `while_running` (the stage zygote) is entered only if a stage is stale. Returns one record per stage (`ran` False for the up-to-date ones).
     On a failure no new stage starts, the running ones finish, and StageFailed is raised. SIGTERM / SIGINT
     (caught when called from the main thread) reach every running stage's process group."""
     jobs = jobs or default_jobs()
@@ -210,7 +213,8 @@ def repro(targets: list[str] | None = None, jobs: int | None = None, force: bool
         raise ValueError(f"jobs must be >= 1, got {jobs}")
     needs = stage_graph(targets)
     stale = set(needs) if force else changed_stages(sorted(needs))
-    return StageScheduler(needs, stale, jobs, force).run()
+    with while_running() if stale else nullcontext():   # nothing to run: nothing to start for it
+        return StageScheduler(needs, stale, jobs, force).run()
 
 
 class StageScheduler:

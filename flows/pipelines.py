@@ -49,9 +49,9 @@ def run_stages(targets: list[str] | None, profile: str | None, jobs: int | None 
     params = load_params(profile=profile)
     settings = {"targets": targets or "all", "jobs": jobs or default_jobs(), "force": force}
     try:
-        with pipeline_run(params, flow_run.name, settings), exported_flow_run() as flow_run_id, zygote_server():
-            try:   # the zygote sees the environment the stages get
-                results = repro(targets, jobs, force)
+        with pipeline_run(params, flow_run.name, settings), exported_flow_run() as flow_run_id:
+            try:   # the zygote (started only if a stage is stale) sees the environment the stages get
+                results = repro(targets, jobs, force, while_running=zygote_server)
             finally:
                 end_unfinished_children(flow_run_id, "the pipeline ended before this stage did")
     except StageFailed as failure:

@@ -1,8 +1,10 @@
 """Evaluation rollouts: per-task success rate, mean episode length and per-step policy latency.
 
 Trial i of every task uses seed `seed_offset + i` (the dataset uses `dataset.seed + i`, so a large
-offset keeps evaluation episodes disjoint from training ones). Rollouts fan out over `workers` spawned
-processes, each loading the policy once; a tqdm bar tracks the episodes.
+offset keeps evaluation episodes disjoint from training ones). Rollouts fan out over `workers` processes,
+each loading the policy once; a tqdm bar tracks the episodes. The workers fork from multiprocessing's
+forkserver, which imports this module and the policies (torch, MuJoCo, ...) once per process: each later
+worker skips those imports (bench/worker_start.py), and, unlike a fork of the caller, inherits no thread.
 
 Each worker steps `envs_per_worker` episodes in lockstep (`rollout_episodes`): one policy call per step
 for all of them (`act_batch`: one image-encoder, trunk and head forward for the stacked batch), envs kept
@@ -184,6 +186,17 @@ def _run_wave(policy, envs: list, specs: list[EpisodeSpec], goal_images: list, m
 _WORKER: dict = {}
 
 
+WORKER_START = "forkserver"   # or "spawn": every worker a fresh interpreter that imports everything itself
+WORKER_PRELOAD = ["gift_core.evaluate", "gift_core.policies"]
+
+
+def worker_context():
+    context = multiprocessing.get_context(WORKER_START)
+    if WORKER_START == "forkserver":
+        context.set_forkserver_preload(WORKER_PRELOAD)   # read when this process's forkserver starts
+    return context
+
+
 def _init_worker(policy_dir: str, image_size: int, max_steps: int | None, envs_per_worker: int,
                  progress: bool) -> None:
     import torch
@@ -226,7 +239,7 @@ def evaluate(policy_dir: str | Path, specs: list[EpisodeSpec], goals: Mapping[st
              workers: int = 1, image_size: int = 128, max_steps: int | None = None, progress: bool = True,
              envs_per_worker: int = 8) -> dict:
     """Roll out the saved policy on every spec; `goals` maps EpisodeSpec.key -> uint8 (H, W, 3) goal image
-    (None for base / baseline policies). Each of `workers` spawned processes steps `envs_per_worker`
+    (None for base / baseline policies). Each of `workers` processes steps `envs_per_worker`
     episodes in lockstep. Returns `summarize(...)` plus the per-episode records and the warm-up seconds."""
     if goals is not None:
         missing = [s.key for s in specs if s.key not in goals]
@@ -237,8 +250,8 @@ def evaluate(policy_dir: str | Path, specs: list[EpisodeSpec], goals: Mapping[st
     parts = [ordered[w * len(ordered) // count:(w + 1) * len(ordered) // count] for w in range(count)]
     jobs = [(part, None if goals is None else {s.key: np.asarray(goals[s.key], dtype=np.uint8) for s in part})
             for part in parts]
-    context = multiprocessing.get_context("spawn")
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("MUJOCO_GL", "egl")   # before the forkserver starts: it keeps the environment it had
+    context = worker_context()
     results, warmups = [], []
     with context.Pool(len(jobs), initializer=_init_worker,
                       initargs=(str(policy_dir), image_size, max_steps, envs_per_worker, progress)) as pool:

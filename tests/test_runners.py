@@ -1,5 +1,7 @@
-"""The mapped rollout and goal shards on a local Dask cluster (prefect-dask's DaskTaskRunner, a LocalCluster of
-two worker processes) give the same metrics as on the thread runner."""
+"""The mapped rollout and goal shards on a Dask cluster of two worker processes (prefect-dask's DaskTaskRunner)
+give the same metrics as on the thread runner. The cluster is one LocalCluster that both flows join through
+$GIFT_DASK_ADDRESS (one start, and its workers import torch once for both); the runner a flow builds without it
+(a LocalCluster of `evaluate.workers` processes of its own) is checked by its arguments."""
 
 from pathlib import Path
 
@@ -15,6 +17,7 @@ from gift_core.policies import make_policy
 from policy_data import SMALL
 from tasks.evaluate import run_rollouts
 from tasks.goals import run_goal_shards
+from tasks.runners import task_runner
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -40,8 +43,13 @@ def test_rollout_and_goal_shards_match_on_dask_and_threads(prefect_api, tmp_path
     make_policy("mini-cogact", **{**SMALL, "state_dim": 7}).save_pretrained(tmp_path / "policy")
     episodes = episode_requests(specs, params.dataset.image_size, progress=False)
     results = {}
+    from distributed import LocalCluster
+
+    monkeypatch.delenv("GIFT_DASK_ADDRESS", raising=False)
+    assert task_runner("dask", 2).cluster_kwargs == {"n_workers": 2, "threads_per_worker": 1}   # and no daemons
     monkeypatch.setenv("PREFECT_API_URL", prefect_api)   # the Dask workers' processes read it too
-    with temporary_settings({PREFECT_API_URL: prefect_api}):
+    with LocalCluster(n_workers=2, threads_per_worker=1) as cluster, temporary_settings({PREFECT_API_URL: prefect_api}):
+        monkeypatch.setenv("GIFT_DASK_ADDRESS", cluster.scheduler_address)
         for runner in ("thread", "dask"):
             results[runner] = shard_results(with_runner(params, runner), tmp_path / runner, specs, episodes,
                                             tmp_path / "policy")

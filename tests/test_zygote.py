@@ -202,3 +202,5 @@ def test_pipeline_runs_its_stages_in_the_zygote(prefect_api, tmp_path):
         result.stderr[-3000:]
     assert (repo / "metrics" / "split" / "tabletop.json").exists()
     assert "Running stage" not in run(["dvc", "repro", "split@tabletop"], repo, env).stdout
+    again = run(CLI + ["pipeline", "split@tabletop"], repo, env, timeout=600)   # nothing stale: no zygote started
+    assert "Running stage" not in again.stdout and "zygote:" not in again.stderr, again.stderr[-3000:]
