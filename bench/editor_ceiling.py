@@ -39,7 +39,7 @@ def resized(image: np.ndarray, side: int) -> np.ndarray:
 
 @torch.no_grad()
 def vae_round_trip(vae, image: np.ndarray, side: int) -> np.ndarray:
-    x = torch.from_numpy(np.asarray(Image.fromarray(image).resize((side, side), Image.BICUBIC))).float()
+    x = torch.from_numpy(np.array(Image.fromarray(image).resize((side, side), Image.BICUBIC))).float()
     x = (x.permute(2, 0, 1)[None] / 127.5 - 1.0).to(vae.dtype)
     decoded = vae.decode(vae.encode(x).latent_dist.mode()).sample[0].float()
     out = ((decoded.clamp(-1, 1) + 1) * 127.5).round().byte().permute(1, 2, 0).numpy()

@@ -17,8 +17,8 @@ from prefect import flow
 
 from flows.dvc_tasks import StageFailed, ablation_targets, default_jobs, record_pipeline_times, repro, summary
 from gift_core.config import load_params
-from tasks.stage_flows import end_unfinished_children, exported_flow_run
-from tasks.tracking import pipeline_run
+from tasks.stage_flows import end_unfinished_children, exported_flow_run, tag_flow_run
+from tasks.tracking import git_commit, pipeline_run
 from tasks.zygote import zygote_server
 
 
@@ -50,6 +50,8 @@ def run_stages(targets: list[str] | None, profile: str | None, jobs: int | None 
     settings = {"targets": targets or "all", "jobs": jobs or default_jobs(), "force": force}
     try:
         with pipeline_run(params, flow_run.name, settings), exported_flow_run() as flow_run_id:
+            tag_flow_run(flow_run_id, {"profile": params.profile, "git_commit": git_commit(),
+                                       **{k: ",".join(v) if isinstance(v, list) else v for k, v in settings.items()}})
             try:   # the zygote (started only if a stage is stale) sees the environment the stages get
                 results = repro(targets, jobs, force, while_running=zygote_server)
             finally:

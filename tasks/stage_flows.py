@@ -127,6 +127,15 @@ def _kill_stage() -> None:
     os._exit(1)
 
 
+def tag_flow_run(flow_run_id: str, tags: dict) -> None:
+    """Add `key:value` tags to a running flow run (the pipeline's: its profile, targets, jobs and commit)."""
+    from prefect import get_client
+
+    with get_client(sync_client=True) as client:
+        run = client.read_flow_run(uuid.UUID(str(flow_run_id)))
+        client.update_flow_run(run.id, tags=sorted({*run.tags, *(f"{k}:{v}" for k, v in tags.items())}))
+
+
 def end_unfinished_children(flow_run_id: str, why: str) -> list[str]:
     """Set Crashed every flow run under `flow_run_id` (the stages' and theirs) that is not in a final state: a
     stage process killed, or stopped before it could tell the server, would read RUNNING for ever. Returns

@@ -150,6 +150,9 @@ def test_prefect_flow_runs_nest_under_the_pipeline(smoke):
         named = FlowRunFilter(name=FlowRunFilterName(like_="pipeline all smoke"))
         parents = client.read_flow_runs(flow_run_filter=named)
         assert len(parents) == 1 and parents[0].state.is_completed()
+        tags = dict(t.split(":", 1) for t in parents[0].tags)   # what the name leaves out, as in MLflow's parent run
+        assert tags["profile"] == "smoke" and tags["targets"] == "all" and tags["jobs"].isdigit(), parents[0].tags
+        assert len(tags["git_commit"]) == 40, parents[0].tags
         children = client.read_flow_runs(flow_run_filter=FlowRunFilter(
             parent_flow_run_id=FlowRunFilterParentFlowRunId(any_=[parents[0].id])), limit=200)
     names = {c.name for c in children}
