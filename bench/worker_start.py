@@ -4,8 +4,7 @@ An evaluate stage runs its episodes in `evaluate.workers` worker processes; a sp
 MuJoCo and the policies itself, a forkserver imports them once per stage process. Each measurement is one fresh
 process, as a stage is: a tiny mini-cogact policy, 2 tabletop episodes, 2 workers; spawn and forkserver
 alternate (ABBA). Prints wall and CPU seconds (the process, its children and the forkserver's) per start method,
-their ratio,
-and whether the episode records are identical. Asserts nothing.
+their ratio, and whether the episode records are identical. Asserts nothing.
 
     python bench/worker_start.py [--rounds 2]
 """

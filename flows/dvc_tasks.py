@@ -205,7 +205,8 @@ def default_jobs() -> int:
 def repro(targets: list[str] | None = None, jobs: int | None = None, force: bool = False,
           while_running: Callable[[], AbstractContextManager] = nullcontext) -> list[dict]:
     """Bring `targets` (default: every stage) up to date, running up to `jobs` stages at once (see the module
-    docstring). Call it inside a flow. `while_running` (the stage zygote) is entered only if a stage is stale. Returns one record per stage (`ran` False for the up-to-date ones).
+    docstring). Call it inside a flow. `while_running` (the stage zygote) is entered only if a stage is stale.
+    Returns one record per stage (`ran` False for the up-to-date ones).
     On a failure no new stage starts, the running ones finish, and StageFailed is raised. SIGTERM / SIGINT
     (caught when called from the main thread) reach every running stage's process group."""
     jobs = jobs or default_jobs()

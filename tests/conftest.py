@@ -2,6 +2,7 @@ import os
 import signal
 import sys
 import time
+from contextlib import contextmanager
 
 import pytest
 
@@ -35,24 +36,35 @@ def pytest_collection_modifyitems(items):
     items[:] = smoke + [item for item in items if item not in smoke]
 
 
-@pytest.fixture(scope="session")
-def prefect_api(tmp_path_factory):
-    """One Prefect server per test process (a database of its own), for every module that needs one: a server
-    start costs ~20 s of CPU. Yields its API URL; the smoke pipeline's server is its own (`smoke`)."""
-    from tasks.prefect_server import drain_workers, free_port, start_server, wait_for_server
+@contextmanager
+def prefect_server(home: str, log: str):
+    """A Prefect server with its database under `home` (not the caller's .prefect), logging to `log`, for the
+    duration; yields its API URL."""
+    from tasks.prefect_server import free_port, start_server, wait_for_server
 
-    port, home = free_port(), tmp_path_factory.mktemp("prefect")
-    with pytest.MonkeyPatch.context() as patch:   # not the caller's .prefect
-        patch.setenv("PREFECT_HOME", str(home))
-        server = start_server(port, str(home / "server.log"))
+    port = free_port()
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("PREFECT_HOME", home)
+        server = start_server(port, log)
     url = f"http://127.0.0.1:{port}/api"
     try:
         wait_for_server(url, process=server)
         yield url
-        drain_workers()   # the logs and events still queued for it, before it stops
     finally:
         server.terminate()
         server.wait(timeout=30)
+
+
+@pytest.fixture(scope="session")
+def prefect_api(tmp_path_factory):
+    """One Prefect server per test process (a database of its own), for every module that needs one: a server
+    start costs ~20 s of CPU. Yields its API URL; the smoke pipeline's server is its own (`smoke`)."""
+    from tasks.prefect_server import drain_workers
+
+    home = tmp_path_factory.mktemp("prefect")
+    with prefect_server(str(home), str(home / "server.log")) as url:
+        yield url
+        drain_workers()   # the logs and events still queued for it, before it stops
 
 
 @pytest.fixture(scope="session")
@@ -60,22 +72,12 @@ def smoke(tmp_path_factory):
     """The smoke pipeline run once per session (`python -m tasks.cli pipeline` in a fresh smoke repo, with a
     Prefect server); shared by test_pipeline.py and test_kill.py."""
     from smoke_repo import make_smoke_repo, run, stage_metrics
-    from tasks.prefect_server import free_port, start_server, wait_for_server
 
     repo = tmp_path_factory.mktemp("smoke") / "repo"
     env = make_smoke_repo(repo)
-    port = free_port()
-    with pytest.MonkeyPatch.context() as patch:   # a database of its own, not the caller's .prefect
-        patch.setenv("PREFECT_HOME", env["PREFECT_HOME"])
-        server = start_server(port, str(repo.parent / "prefect-server.log"))
-    api_url = f"http://127.0.0.1:{port}/api"
-    try:
-        wait_for_server(api_url, process=server)
+    with prefect_server(env["PREFECT_HOME"], str(repo.parent / "prefect-server.log")) as api_url:
         env_with_server = {**env, "PREFECT_API_URL": api_url}
         started = time.perf_counter()
         run([sys.executable, "-m", "tasks.cli", "pipeline"], repo, env_with_server, timeout=1200)
         yield {"repo": repo, "env": env, "server_env": env_with_server, "api_url": api_url,
                "seconds": time.perf_counter() - started, "metrics": stage_metrics(repo)}
-    finally:
-        server.terminate()
-        server.wait(timeout=30)

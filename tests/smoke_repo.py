@@ -41,8 +41,8 @@ def copy_finished_repo(repo: Path, dest: Path) -> None:
 @contextmanager
 def zygote(repo: Path, env: dict):
     """A zygote serving `repo`'s stage commands as `gift pipeline` starts one (tasks/zygote.py), so each stage
-    skips the ~10 CPU-seconds of imports; yields `env` with $GIFT_ZYGOTE, and at the end asserts how many
-    stage processes it forked (into `forked`, a list, for the caller's check)."""
+    skips the ~10 CPU-seconds of imports. Yields `env` with $GIFT_ZYGOTE and a list that, once the block has
+    ended, holds the number of stage processes the zygote forked (for the caller to check)."""
     from tasks.zygote import ENV_VAR, start_zygote
 
     folder = tempfile.mkdtemp(prefix="gift-zygote-")   # a Unix socket path is at most 107 bytes
