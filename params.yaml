@@ -74,7 +74,7 @@ editor:
   gradient_checkpointing: false
   cpu_offload: false
   pretrain:
-    vae_steps: 1000            # 250 erased the 4-5 px objects (README, goal quality): 8% -> 92% found on validation
+    vae_steps: 3000            # bench/vae_recipe.py: GT goals through it keep 62% of the objects (1000 steps: 7%)
     transformer_steps: 600
     batch_size: 16
     lr: 1.0e-3

@@ -167,3 +167,24 @@ def test_tiny_pipeline_end_to_end(pipe):
     assert not np.array_equal(goals[0], no_injection[0])
     with pytest.raises(ValueError, match="must match"):
         editor.generate(observations, instructions[:1], [1, 2])
+
+
+def test_vae_training_options_train_and_reject_bad_values():
+    from gift_core.editor.embedded import tiny_vae
+    from gift_core.editor.pretrain import train_vae
+
+    frames = np.stack([scene(4 * k, 8 * k, "red", size=32) for k in range(4)])
+    for kwargs in ({"schedule": "cosine"}, {"crop": 16}):
+        torch.manual_seed(0)
+        vae = tiny_vae((8, 16))
+        before = [p.detach().clone() for p in vae.parameters()]
+        metrics = train_vae(vae, frames, 2, 2, 1e-3, torch.Generator().manual_seed(0), **kwargs)
+        assert np.isfinite(metrics["vae_psnr"])
+        assert any(not torch.equal(a, b) for a, b in zip(before, vae.parameters()))
+    assert tiny_vae((8, 16), latent_channels=4).config.latent_channels == 4
+    with pytest.raises(ValueError, match="schedule 'linear'"):
+        train_vae(tiny_vae(), frames, 1, 2, 1e-3, torch.Generator(), schedule="linear")
+    with pytest.raises(ValueError, match="crop 10"):   # not a multiple of the 4x VAE's downsampling
+        train_vae(tiny_vae(), frames, 1, 2, 1e-3, torch.Generator(), crop=10)
+    with pytest.raises(ValueError, match="crop 64"):   # larger than the frames
+        train_vae(tiny_vae(), frames, 1, 2, 1e-3, torch.Generator(), crop=64)

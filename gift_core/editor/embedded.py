@@ -30,10 +30,10 @@ SCHEDULER_CONFIG = dict(shift=3.0, use_dynamic_shifting=True, base_shift=0.5, ma
                         base_image_seq_len=256, max_image_seq_len=4096)
 
 
-def tiny_vae() -> AutoencoderKL:
-    blocks = len(VAE_BLOCKS)
+def tiny_vae(block_channels: tuple[int, ...] = VAE_BLOCKS, latent_channels: int = LATENT_CHANNELS) -> AutoencoderKL:
+    blocks = len(block_channels)
     return AutoencoderKL(
-        in_channels=3, out_channels=3, latent_channels=LATENT_CHANNELS, block_out_channels=VAE_BLOCKS,
+        in_channels=3, out_channels=3, latent_channels=latent_channels, block_out_channels=block_channels,
         down_block_types=("DownEncoderBlock2D",) * blocks, up_block_types=("UpDecoderBlock2D",) * blocks,
         layers_per_block=1, norm_num_groups=8, sample_size=64, scaling_factor=1.0, shift_factor=0.0,
         use_quant_conv=False, use_post_quant_conv=False,

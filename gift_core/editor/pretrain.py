@@ -22,26 +22,44 @@ from gift_core.editor.embedded import build_embedded_pipeline
 from gift_core.editor.training import encode_fill_examples, flow_matching_loss, sample_batch
 
 KL_WEIGHT = 1e-6
+LR_SCHEDULES = {
+    "constant": lambda optimizer, steps: torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: 1.0),
+    "cosine": lambda optimizer, steps: torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, max(1, steps)),
+}
 
 
 def _mean(values: list[float], last: int = 50) -> float:
     return float(np.mean(values[-last:]))
 
 
-def train_vae(vae, frames: np.ndarray, steps: int, batch_size: int, lr: float, generator: torch.Generator) -> dict:
-    """Autoencoder training on uint8 (N, r, r, 3) frames; then sets shift/scaling factors from the latents."""
+def train_vae(vae, frames: np.ndarray, steps: int, batch_size: int, lr: float, generator: torch.Generator,
+              schedule: str = "constant", crop: int | None = None) -> dict:
+    """Autoencoder training on uint8 (N, r, r, 3) frames; then sets shift/scaling factors from the latents.
+
+    schedule: "constant" lr, or "cosine" decay to 0 over the steps. crop: train on random crop x crop windows
+    (one offset per batch; the VAE is convolutional, so a step costs about (crop / r)^2 of a full-frame one)."""
+    if schedule not in LR_SCHEDULES:
+        raise ValueError(f"unknown VAE lr schedule {schedule!r}; valid: {list(LR_SCHEDULES)}")
+    side = frames.shape[1]
+    if crop is not None and not (0 < crop <= side and crop % 2 ** (len(vae.config.block_out_channels) - 1) == 0):
+        raise ValueError(f"VAE crop {crop} must be in (0, {side}] and a multiple of the VAE's downsampling")
     images = to_tensor(frames)
     optimizer = torch.optim.AdamW(vae.parameters(), lr=lr)
+    scheduler = LR_SCHEDULES[schedule](optimizer, steps)
     vae.train()
     losses = []
     for _ in tqdm(range(steps), desc="editor VAE", leave=False):
         x = images[sample_batch(len(images), batch_size, generator)]
+        if crop is not None:
+            top, left = torch.randint(0, side - crop + 1, (2,), generator=generator).tolist()
+            x = x[:, :, top : top + crop, left : left + crop]
         posterior = vae.encode(x).latent_dist
         reconstruction = vae.decode(posterior.sample(generator)).sample
         loss = torch.nn.functional.mse_loss(reconstruction, x) + KL_WEIGHT * posterior.kl().mean()
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
+        scheduler.step()
         losses.append(loss.item())
     vae.eval()
     with torch.no_grad():
