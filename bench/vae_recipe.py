@@ -15,7 +15,7 @@ editor.pretrain.vae_steps, constant lr):
   after the first), latent_channels.
 
 Needs a repository where `make pipeline` ran the split (data/split, data/datasets); nothing in it changes.
-Each recipe runs in its own process with one torch thread, `--jobs` at once; results land in --out as JSON
+Each recipe runs in its own process with `--threads` torch threads (1), `--jobs` at once; results land in --out as JSON
 (one file per recipe, kept across runs: delete one to rerun it). Run from that repository's root:
 
     python /path/to/gift/bench/vae_recipe.py --jobs 2 [--recipes pipeline,episodes] [--held-out]
@@ -51,6 +51,7 @@ RECIPES = {
     "crop_32_4000": {"crop": 32, "steps": 4000},
     "lr_3e-3": {"lr": 3e-3},
     "crop_32_12000": {"crop": 32, "steps": 12000},
+    "steps_6000": {"steps": 6000},
 }
 
 
@@ -83,7 +84,7 @@ def training_frames(recipe: dict, params, held_back: set[int], side: int) -> np.
     return np.stack([resize(f, side) for f in frames])
 
 
-def run_recipe(name: str, out_dir: str, every: int, held_out: bool) -> dict:
+def run_recipe(name: str, out_dir: str, every: int, held_out: bool, threads: int = 1) -> dict:
     import torch
 
     from gift_core.editor.data import load_triples
@@ -94,7 +95,7 @@ def run_recipe(name: str, out_dir: str, every: int, held_out: bool) -> dict:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from editor_ceiling import vae_round_trip
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(threads)
     params = load_params()
     recipe = RECIPES[name]
     side, pretrain = params.editor.resolution, params.editor.pretrain
@@ -130,6 +131,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--recipes", default=",".join(RECIPES), help=f"comma-separated, of {list(RECIPES)}")
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per recipe")
     parser.add_argument("--every", type=int, default=5, help="every n-th train triple per task is validation")
     parser.add_argument("--held-out", action="store_true", help="also score the held-out triples")
     parser.add_argument("--out", default="bench_vae_recipe")
@@ -143,7 +145,7 @@ def main() -> None:
     todo = [n for n in names if not (out / f"{n}.json").exists()]
     context = multiprocessing.get_context("forkserver")
     with context.Pool(args.jobs, maxtasksperchild=1) as pool:
-        for _ in pool.starmap(run_recipe, [(n, str(out), args.every, args.held_out) for n in todo]):
+        for _ in pool.starmap(run_recipe, [(n, str(out), args.every, args.held_out, args.threads) for n in todo]):
             pass
     parts = ["validation"] + (["held_out"] if args.held_out else [])
     print("| recipe | training frames | steps | VAE PSNR (train, dB) | CPU s | "
