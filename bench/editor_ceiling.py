@@ -22,32 +22,32 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from PIL import Image
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from gift_core import paths  # noqa: E402
 from gift_core.config import load_params  # noqa: E402
 from gift_core.editor.data import load_triples  # noqa: E402
+from gift_core.editor.diptych import resize, to_tensor, to_uint8  # noqa: E402
 from gift_core.editor.pipeline import load_pipeline  # noqa: E402
 from gift_core.quality import placement, placement_summary, tabletop_palette  # noqa: E402
 
 
 def resized(image: np.ndarray, side: int) -> np.ndarray:
-    small = Image.fromarray(image).resize((side, side), Image.BICUBIC)
-    return np.asarray(small.resize(image.shape[:2][::-1], Image.BICUBIC))
+    return resize(resize(image, side), image.shape[0])
 
 
 @torch.no_grad()
 def vae_round_trip(vae, image: np.ndarray, side: int) -> np.ndarray:
-    x = torch.from_numpy(np.array(Image.fromarray(image).resize((side, side), Image.BICUBIC))).float()
-    x = (x.permute(2, 0, 1)[None] / 127.5 - 1.0).to(vae.dtype)
-    decoded = vae.decode(vae.encode(x).latent_dist.mode()).sample[0].float()
-    out = ((decoded.clamp(-1, 1) + 1) * 127.5).round().byte().permute(1, 2, 0).numpy()
-    return np.asarray(Image.fromarray(out).resize(image.shape[:2][::-1], Image.BICUBIC))
+    x = to_tensor(resize(image, side)[None]).to(vae.dtype)
+    return resize(to_uint8(vae.decode(vae.encode(x).latent_dist.mode()).sample)[0], image.shape[0])
+
+
+def cell(c: dict, scale: float = 1.0) -> str:
+    """An interval (gift_core.quality's estimate / low / high) as 'estimate [low, high]'."""
+    return f"{c['estimate'] * scale:.1f} [{c['low'] * scale:.1f}, {c['high'] * scale:.1f}]"
 
 
 def row(name: str, summary: dict) -> str:
-    cell = lambda c, scale=1.0: f"{c['estimate'] * scale:.1f} [{c['low'] * scale:.1f}, {c['high'] * scale:.1f}]"
     return (f"| {name} | {cell(summary['task_mean_error'])} | {cell(summary['within_tolerance'], 100)} | "
             f"{100 * summary['found']:.0f} |")
 

@@ -33,6 +33,7 @@ from gift_core.editor.lora import train_editor_lora  # noqa: E402
 from gift_core.editor.pipeline import GoalEditor, load_pipeline  # noqa: E402
 from gift_core.editor.pretrain import train_editor_base, train_transformer  # noqa: E402
 from gift_core.quality import placement, placement_summary, tabletop_palette  # noqa: E402
+from editor_ceiling import cell  # noqa: E402
 from tasks.editor import train_triples  # noqa: E402
 from vae_recipe import validation_rows  # noqa: E402
 
@@ -70,7 +71,7 @@ def main() -> None:
     print(f"{len(train)} training triples, {len(validation)} validation triples")
     results_path = out / "results.json"
     palette, results = tabletop_palette(), json.loads(results_path.read_text()) if results_path.exists() else {}
-    previous = None
+    previous, previous_budget = None, 0
     for budget in budgets:
         base = out / f"base-{budget}"
         start = time.process_time()
@@ -80,7 +81,7 @@ def main() -> None:
             else:
                 pipe = load_pipeline(previous, editor.dtype)
                 generator = torch.Generator().manual_seed(params.seed + budget)
-                train_transformer(pipe, train, editor.resolution, budget - int(previous.name.split("-")[1]),
+                train_transformer(pipe, train, editor.resolution, budget - previous_budget,
                                   editor.pretrain.batch_size, editor.pretrain.lr, editor.guidance_scale, generator)
                 pipe.save_pretrained(base)
         lora = out / f"lora-{budget}"
@@ -97,13 +98,12 @@ def main() -> None:
         results[f"{budget} steps, alpha {alpha}, inject_frac {inject_frac}"] = {
             **placement_summary(records, validation.last.shape[1]), "cpu_s": time.process_time() - start}
         results_path.write_text(json.dumps(results, indent=1))
-        previous = base
+        previous, previous_budget = base, budget
     print("| transformer steps, injection | task-mean error (px) | within tolerance (%) | found (%) | named error (px) | moved named (%) |")
     print("| --- | --- | --- | --- | --- | --- |")
     for budget, r in results.items():
         moved = r["moved_named"]
-        print(f"| {budget} | {r['task_mean_error']['estimate']:.1f} [{r['task_mean_error']['low']:.1f}, "
-              f"{r['task_mean_error']['high']:.1f}] | {100 * r['within_tolerance']['estimate']:.1f} | "
+        print(f"| {budget} | {cell(r['task_mean_error'])} | {100 * r['within_tolerance']['estimate']:.1f} | "
               f"{100 * r['found']:.0f} | {r['named_error']['estimate']:.1f} | "
               f"{100 * moved['estimate']:.0f} [{100 * moved['low']:.0f}, {100 * moved['high']:.0f}] |")
 

@@ -33,6 +33,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from editor_ceiling import cell, vae_round_trip  # noqa: E402
 from gift_core import paths  # noqa: E402
 from gift_core.config import load_params  # noqa: E402
 
@@ -92,9 +94,6 @@ def run_recipe(name: str, out_dir: str, every: int, held_out: bool, threads: int
     from gift_core.editor.pretrain import train_vae
     from gift_core.quality import placement, placement_summary, tabletop_palette
 
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from editor_ceiling import vae_round_trip
-
     torch.set_num_threads(threads)
     params = load_params()
     recipe = RECIPES[name]
@@ -121,10 +120,6 @@ def run_recipe(name: str, out_dir: str, every: int, held_out: bool, threads: int
         result[part] = placement_summary(records, triples.last.shape[1])
     Path(out_dir, f"{name}.json").write_text(json.dumps(result, indent=1))
     return result
-
-
-def cell(c: dict, scale: float = 1.0) -> str:
-    return f"{c['estimate'] * scale:.1f} [{c['low'] * scale:.1f}, {c['high'] * scale:.1f}]"
 
 
 def main() -> None:
