@@ -1,0 +1,25 @@
+"""The Makefile's targets do what the README says they do, read from `make -n` (nothing runs)."""
+
+import re
+import subprocess
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+# Diagnostics, not speed benches: they read a finished pipeline's outputs (editor_ceiling, vae_recipe,
+# editor_steps) or train policies for hours (goal_ladder, localization_probe), so `make bench` must skip them.
+DIAGNOSTIC_BENCHES = {"editor_ceiling.py", "vae_recipe.py", "editor_steps.py", "goal_ladder.py",
+                      "localization_probe.py"}
+
+
+def benches_run_by_make_bench() -> set[str]:
+    dry_run = subprocess.run(["make", "-n", "bench"], cwd=REPO, capture_output=True, text=True, check=True).stdout
+    (loop,) = [line for line in dry_run.splitlines() if line.startswith("for b in")]
+    return {Path(b).name for b in re.findall(r"bench/\w+\.py", loop)}
+
+
+def test_make_bench_runs_every_speed_bench_and_no_diagnostic():
+    every_bench = {p.name for p in (REPO / "bench").glob("*.py")}
+    assert DIAGNOSTIC_BENCHES <= every_bench
+    assert benches_run_by_make_bench() == every_bench - DIAGNOSTIC_BENCHES
+    for name in DIAGNOSTIC_BENCHES:   # the marker the Makefile selects on
+        assert "# bench: diagnostic" in (REPO / "bench" / name).read_text(), name
