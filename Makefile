@@ -22,7 +22,7 @@ help:
 	@echo "make pipeline  install (once) and run every DVC stage of the embedded default, one per core at once"
 	@echo "make test      install (once) and run the test suite"
 	@echo "make test-fast the fast unit tests only"
-	@echo "make bench     run the bench/ scripts"
+	@echo "make bench     run the speed benches in bench/ (the diagnostics are run by hand)"
 	@echo "make serve     local Prefect server on 127.0.0.1:$(PREFECT_PORT) serving the deployments"
 	@echo "make ui        MLflow UI on 127.0.0.1:$(MLFLOW_PORT)"
 
@@ -53,8 +53,11 @@ test: setup
 test-fast: setup
 	$(PYTEST) -m "not slow" $(TESTS)
 
+# the speed benches: the diagnostic ones (marked "# bench: diagnostic") need a finished pipeline or hours
+SPEED_BENCHES = $(shell grep -L '^# bench: diagnostic' bench/*.py)
+
 bench: setup
-	@for b in bench/*.py; do echo "== $$b"; $(RUN) python $$b || exit 1; done
+	@for b in $(SPEED_BENCHES); do echo "== $$b"; $(RUN) python $$b || exit 1; done
 
 serve: setup
 	$(RUN) python -m flows.serve --port $(PREFECT_PORT)

@@ -1,3 +1,4 @@
+# bench: diagnostic: reads a finished pipeline or trains for long, so `make bench` skips it; run it by hand
 """How well could the embedded editor place objects at all? Placement ceilings on the held-out triples (issue #22).
 
 The edit-quality stage scores each goal source by where the task's objects are against the GT goal

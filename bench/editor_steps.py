@@ -1,3 +1,4 @@
+# bench: diagnostic: reads a finished pipeline or trains for long, so `make bench` skips it; run it by hand
 """Does the editor's transformer budget move the named object? `ours` on validation triples (issue #22).
 
 bench/vae_recipe.py raised the VAE's ceiling; the pipeline's `ours` goals then kept the objects but never moved

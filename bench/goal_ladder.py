@@ -1,3 +1,4 @@
+# bench: diagnostic: reads a finished pipeline or trains for long, so `make bench` skips it; run it by hand
 """The goal-reading diagnosis ladder (docs/goal-reading.md, issue #21) on one tabletop family.
 
 Rungs, each on the same demos (train), held-out demos (goal information) and validation seeds (200000+:
@@ -35,7 +36,7 @@ from gift_core.features import encode_episodes, episode_arrays
 from gift_core.policies import load_policy, make_policy
 from gift_core.sim.base import EpisodeSpec
 from gift_core.sim.registry import make_env
-from gift_core.stats import ratio_interval, wilson
+from gift_core.stats import difference_interval, ratio_interval, wilson
 from gift_core.train import FrameDataset, finetune, fit, pretrain
 
 GIFT = VariantParams(goal=True)
@@ -125,7 +126,17 @@ def success(policy, family, validation, goals: list | None, run: bool = True) ->
     goal_map = None if goals is None else {s.key: g for s, g in zip(specs, goals)}
     results, _ = rollout_episodes(policy, specs, goal_map, envs_per_worker=len(specs))
     wins = sum(r.success for r in results)
-    return {"successes": wins, "trials": len(results), "wilson": dataclasses.asdict(wilson(wins, len(results)))}
+    return {"successes": wins, "trials": len(results), "wilson": dataclasses.asdict(wilson(wins, len(results))),
+            "by_seed": {str(r.seed): bool(r.success) for r in results}}
+
+
+def paired_difference(a: dict, b: dict) -> dict:
+    """Success of a minus b on the seeds both ran, with the paired bootstrap interval, wins and losses."""
+    seeds = sorted(set(a["by_seed"]) & set(b["by_seed"]), key=int)
+    outcomes = np.array([[[a["by_seed"][s] for s in seeds]], [[b["by_seed"][s] for s in seeds]]], dtype=float)
+    wins, losses = int((outcomes[0] > outcomes[1]).sum()), int((outcomes[0] < outcomes[1]).sum())
+    return {"trials": len(seeds), "difference": dataclasses.asdict(difference_interval(outcomes, 0, 1)),
+            "wins": wins, "losses": losses}
 
 
 def main() -> None:
@@ -191,6 +202,12 @@ def main() -> None:
         print(name, json.dumps(result), f"[{time.perf_counter() - started:.0f} s]", flush=True)
         (out / f"ladder-{tag}.json").write_text(json.dumps(report, indent=1))
 
+    def tuned(variant, name):   # a fine-tune of the base, reused when its run finished before
+        if not (out / name / "train_log.json").exists():
+            finetune(out / f"base-e{args.epochs}", variant, sets[tune], features[tune], tune_params, out / name,
+                     progress=False)
+        return load_policy(out / name)
+
     need_base = {"base", "gift", "baseline", "gift_all"} & set(rungs)
     if need_base:
         if not (out / f"base-e{args.epochs}" / "train_log.json").exists():
@@ -199,17 +216,15 @@ def main() -> None:
         if "base" in rungs and args.trials_success:
             record("base", {"success": success(base, args.family, sets["validation"], None, args.trials_success)})
     if "gift" in rungs:
-        gift_dir = out / f"gift-{tag}"
-        finetune(out / f"base-e{args.epochs}", GIFT, sets[tune], features[tune], tune_params, gift_dir, progress=False)
-        gift = load_policy(gift_dir)
+        gift = tuned(GIFT, f"gift-{tag}")
         record("gift", {"goal_information": info(gift),
                         "success": success(gift, args.family, sets["validation"], goal_images, args.trials_success),
                         "success_shuffled_goal": success(gift, args.family, sets["validation"], shuffled_goals, args.trials_success)})
     if "baseline" in rungs:
-        finetune(out / f"base-e{args.epochs}", BASELINE, sets[tune], features[tune], tune_params, out / f"baseline-{tag}",
-                 progress=False)
-        record("baseline", {"success": success(load_policy(out / f"baseline-{tag}"), args.family,
+        record("baseline", {"success": success(tuned(BASELINE, f"baseline-{tag}"), args.family,
                                                sets["validation"], None, args.trials_success)})
+        if "gift" in report and args.trials_success:
+            record("gift_minus_baseline", paired_difference(report["gift"]["success"], report["baseline"]["success"]))
     if "gift_all" in rungs:   # lever: what trains (everything, as a full fine-tune)
         policy = load_policy(out / f"base-e{args.epochs}").with_goal_injection()
         data = FrameDataset(sets[tune], features[tune], policy.config.chunk_size)

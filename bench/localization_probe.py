@@ -1,3 +1,4 @@
+# bench: diagnostic: reads a finished pipeline or trains for long, so `make bench` skips it; run it by hand
 """How much object position the frozen MobileNetV2 feature maps carry (a diagnostic for issue 3).
 
 Kernel-ridge probes, fitted on the first frames of `--train` tabletop `move_near` scenes (a cube and a

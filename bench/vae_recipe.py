@@ -1,3 +1,4 @@
+# bench: diagnostic: reads a finished pipeline or trains for long, so `make bench` skips it; run it by hand
 """Which training recipe lets the embedded editor's VAE keep the tabletop objects? (issue #22)
 
 bench/editor_ceiling.py showed that the pipeline's VAE loses most objects: the GT goal through it keeps 29%
