@@ -9,7 +9,11 @@ goal information on their expert episodes, and closed-loop success with their GT
   scratch   a goal-conditioned policy (injector from the start), everything trained;
   base      the no-goal base policy (the pretrain stage's recipe);
   gift      GIFT as the paper specifies (Proj_g, injection, head trained) from base; and `baseline`, the
-            no-goal continuation at the same budget; `gift_all`: GIFT with everything trained (a lever).
+            no-goal continuation at the same budget; `gift_all`: GIFT with everything trained (a lever), and
+            `baseline_all`, the no-goal continuation with everything trained;
+  table     the paper's rows on one recipe, paired on the --split seeds: base, the no-goal fine-tune, GIFT with GT,
+            degraded (blur_noise) and another episode's goals, and the ablation variants of params.yaml
+            (no_contrast, film, cross_attn, no_language), each with GT goals; differences with paired intervals.
 Goal information = shuffled / true held-out action error (gift_core.goal_info) with its bootstrap interval;
 the oracle's is the same with another episode's target in the state.
 
@@ -29,8 +33,9 @@ import numpy as np
 import torch
 
 from gift_core import goal_info
-from gift_core.config import TrainParams, VariantParams
+from gift_core.config import TrainParams, VariantParams, load_params
 from gift_core.data.record import record_demos
+from gift_core.editor.sources import blur_noise
 from gift_core.evaluate import rollout_episodes
 from gift_core.features import encode_episodes, episode_arrays
 from gift_core.policies import load_policy, make_policy
@@ -41,7 +46,8 @@ from gift_core.train import FrameDataset, finetune, fit, pretrain
 
 GIFT = VariantParams(goal=True)
 BASELINE = VariantParams(goal=False)
-SEEDS = {"train": 0, "held_out": 50_000, "validation": 200_000}
+SEEDS = {"train": 0, "held_out": 50_000, "validation": 200_000, "test": 100_000}   # test: evaluate.seed_offset
+ABLATIONS = ("no_contrast", "film", "cross_attn", "no_language")
 
 
 def cached(path: Path, make):
@@ -119,10 +125,11 @@ def oracle_information(policy, episodes, features, xy) -> dict:
     return {"true": float(sums["true"].sum()), "shuffled_over_true": dataclasses.asdict(interval)}
 
 
-def success(policy, family, validation, goals: list | None, run: bool = True) -> dict:
+def success(policy, family, episodes, goals: list | None, run: bool = True) -> dict:
+    """Closed-loop success on the seeds of `episodes` (expert episodes), with `goals` (None: no goal)."""
     if not run:
         return {"successes": None, "trials": 0}
-    specs = [EpisodeSpec("tabletop", family, "visual_matching", e.seed) for e in validation]
+    specs = [EpisodeSpec("tabletop", family, "visual_matching", e.seed) for e in episodes]
     goal_map = None if goals is None else {s.key: g for s, g in zip(specs, goals)}
     results, _ = rollout_episodes(policy, specs, goal_map, envs_per_worker=len(specs))
     wins = sum(r.success for r in results)
@@ -139,6 +146,23 @@ def paired_difference(a: dict, b: dict) -> dict:
             "wins": wins, "losses": losses}
 
 
+def pooled(paths: list[Path]) -> None:
+    """GIFT minus the no-goal fine-tune over several training runs (ladder JSONs of one recipe and split):
+    every run a stratum of the paired bootstrap, so the estimate is the mean over runs."""
+    runs = [json.loads(p.read_text()) for p in paths]
+    rows = [(r["table"]["rows"] if "table" in r else {k: r[k]["success"] for k in ("gift", "baseline")}) for r in runs]
+    names = [n for n in rows[0] if all(n in r for r in rows)]
+    seeds = sorted(set.intersection(*(set(r[n]["by_seed"]) for r in rows for n in names)), key=int)
+    outcomes = np.array([[[r[n]["by_seed"][s] for s in seeds] for r in rows] for n in names], dtype=float)
+    print(f"{len(paths)} runs x {len(seeds)} paired seeds")
+    for i, name in enumerate(names):
+        print(f"{name:14s} {100 * outcomes[i].mean():5.1f}%  per run {[int(x) for x in outcomes[i].sum(1)]}")
+    for name in names:
+        if name != "gift" and "gift" in names:
+            d = difference_interval(outcomes, names.index("gift"), names.index(name))
+            print(f"gift - {name:14s} {d.percent(signed=True)}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--family", default="place_at_goal")
@@ -148,19 +172,28 @@ def main() -> None:
                         "a superset of the base's")
     parser.add_argument("--held-out", type=int, default=12)
     parser.add_argument("--trials", type=int, default=12)
+    parser.add_argument("--split", choices=("validation", "test"), default="validation",
+                        help="the seeds closed-loop success runs on: validation (200000+, to choose a recipe) or "
+                             "test (evaluate.seed_offset 100000+, once, for the chosen one)")
     parser.add_argument("--no-success", dest="trials_success", action="store_false",
                         help="goal information only: no closed-loop rollouts (the costly part)")
     parser.add_argument("--epochs", type=int, default=30)
     parser.add_argument("--steps", type=int, default=500)
+    parser.add_argument("--tune-seed", type=int, default=0, help="seed of the fine-tunes (the injector's init and "
+                        "the batch order): a second training run of the same recipe")
     parser.add_argument("--rungs", default="probe,base,gift,baseline,gift_all,scratch,oracle")
     parser.add_argument("--out", type=Path, default=Path("/tmp/ladder"))
+    parser.add_argument("--pool", type=Path, nargs="+", help="print GIFT's paired differences pooled over these "
+                        "ladder JSONs (training runs of one recipe and split) and exit")
     args = parser.parse_args()
+    if args.pool:
+        return pooled(args.pool)
     torch.set_num_threads(1)
     tune_n = args.tune_train or args.train
-    out = args.out / f"{args.family}-{args.train}"
+    out = args.out / f"{args.family}-{args.train}-{args.backbone}"
     out.mkdir(parents=True, exist_ok=True)
     rungs = args.rungs.split(",")
-    sizes = {"train": args.train, "held_out": args.held_out, "validation": args.trials}
+    sizes = {"train": args.train, "held_out": args.held_out, "validation": args.trials, args.split: args.trials}
     if tune_n != args.train:
         sizes["tune"] = tune_n
         SEEDS["tune"] = SEEDS["train"]
@@ -172,7 +205,11 @@ def main() -> None:
     features = {name: cached(args.out / f"{args.family}-{name}-{n}.features.pkl",
                              lambda name=name: encode_episodes(sets[name])) for name, n in sizes.items()}
     xy = {name: targets(args.family, episodes) for name, episodes in sets.items()}
-    report, started = {"args": {k: str(v) for k, v in vars(args).items()}}, time.perf_counter()
+    started = time.perf_counter()
+    tag = f"e{args.epochs}-{tune_n}demos-{args.steps}" + (f"-seed{args.tune_seed}" if args.tune_seed else "")
+    report_path = out / f"ladder-{tag}{'-test' if args.split == 'test' else ''}.json"
+    report = json.loads(report_path.read_text()) if report_path.exists() else {}
+    report["args"] = {k: str(v) for k, v in vars(args).items()}
 
     if "probe" in rungs:   # F_t is the first frame, F_g the last (the GT goal)
         def maps(name):
@@ -187,51 +224,57 @@ def main() -> None:
 
     train_params = TrainParams(epochs=args.epochs, batch_size=64, lr=3e-4, checkpoint_every=100)
     tune = "tune" if "tune" in sets else "train"
-    tag = f"e{args.epochs}-{tune_n}demos-{args.steps}"
     tune_params = TrainParams(epochs=1, steps=args.steps, batch_size=32, lr=3e-4, checkpoint_every=100)
-    goal_images = [e.goal_image for e in sets["validation"]]
-    shuffled_goals = [goal_images[p] for p in goal_info.shuffled_partners([e.task for e in sets["validation"]])]
+    evaluation = sets[args.split]
+    goal_images = [e.goal_image for e in evaluation]
+    shuffled_goals = [goal_images[p] for p in goal_info.shuffled_partners([e.task for e in evaluation])]
 
     def info(policy):
         return {split: {k: v for k, v in goal_info.goal_information(policy, sets[split], features[split]).items()
                         if k in ("true", "shuffled", "no_info", "ratios", "episodes", "shuffled_within_task")}
                 for split in ("held_out", "validation")}
 
-    def record(name, result):
+    def record(name, result):   # into the recipe's JSON, beside the rungs earlier runs of it recorded
         report[name] = result
         print(name, json.dumps(result), f"[{time.perf_counter() - started:.0f} s]", flush=True)
-        (out / f"ladder-{tag}.json").write_text(json.dumps(report, indent=1))
+        report_path.write_text(json.dumps(report, indent=1))
 
     def tuned(variant, name):   # a fine-tune of the base, reused when its run finished before
         if not (out / name / "train_log.json").exists():
             finetune(out / f"base-e{args.epochs}", variant, sets[tune], features[tune], tune_params, out / name,
-                     progress=False)
+                     seed=args.tune_seed, progress=False)
         return load_policy(out / name)
 
-    need_base = {"base", "gift", "baseline", "gift_all"} & set(rungs)
+    need_base = {"base", "gift", "baseline", "gift_all", "table"} & set(rungs)
     if need_base:
         if not (out / f"base-e{args.epochs}" / "train_log.json").exists():
             pretrain(args.backbone, sets["train"], features["train"], train_params, out / f"base-e{args.epochs}", progress=False)
         base = load_policy(out / f"base-e{args.epochs}")
         if "base" in rungs and args.trials_success:
-            record("base", {"success": success(base, args.family, sets["validation"], None, args.trials_success)})
+            record("base", {"success": success(base, args.family, evaluation, None, args.trials_success)})
     if "gift" in rungs:
         gift = tuned(GIFT, f"gift-{tag}")
         record("gift", {"goal_information": info(gift),
-                        "success": success(gift, args.family, sets["validation"], goal_images, args.trials_success),
-                        "success_shuffled_goal": success(gift, args.family, sets["validation"], shuffled_goals, args.trials_success)})
+                        "success": success(gift, args.family, evaluation, goal_images, args.trials_success),
+                        "success_shuffled_goal": success(gift, args.family, evaluation, shuffled_goals, args.trials_success)})
     if "baseline" in rungs:
         record("baseline", {"success": success(tuned(BASELINE, f"baseline-{tag}"), args.family,
-                                               sets["validation"], None, args.trials_success)})
+                                               evaluation, None, args.trials_success)})
         if "gift" in report and args.trials_success:
             record("gift_minus_baseline", paired_difference(report["gift"]["success"], report["baseline"]["success"]))
-    if "gift_all" in rungs:   # lever: what trains (everything, as a full fine-tune)
-        policy = load_policy(out / f"base-e{args.epochs}").with_goal_injection()
-        data = FrameDataset(sets[tune], features[tune], policy.config.chunk_size)
-        fit(policy, list(policy.parameters()), data, epochs=1, steps=args.steps, batch_size=32, lr=3e-4,
-            out_dir=out / f"gift_all-{tag}", use_goals=True, checkpoint_every=100)
-        record("gift_all", {"goal_information": info(policy),
-                            "success": success(policy, args.family, sets["validation"], goal_images, args.trials_success)})
+    if "gift_all" in rungs:   # lever: what trains (everything, as a full fine-tune), and its no-goal twin
+        for name, use_goals in (("gift_all", True), ("baseline_all", False)):
+            policy = load_policy(out / f"base-e{args.epochs}")
+            policy = policy.with_goal_injection() if use_goals else policy
+            data = FrameDataset(sets[tune], features[tune], policy.config.chunk_size)
+            fit(policy, list(policy.parameters()), data, epochs=1, steps=args.steps, batch_size=32, lr=3e-4,
+                out_dir=out / f"{name}-{tag}", use_goals=use_goals, seed=args.tune_seed, checkpoint_every=100)
+            record(name, {**({"goal_information": info(policy)} if use_goals else {}),
+                          "success": success(policy, args.family, evaluation, goal_images if use_goals else None,
+                                             args.trials_success)})
+        if args.trials_success:
+            record("gift_all_minus_baseline_all", paired_difference(report["gift_all"]["success"],
+                                                                    report["baseline_all"]["success"]))
     if "scratch" in rungs:    # goal-conditioned from the start, everything trained, the pretrain budget
         torch.manual_seed(0)
         states, actions = episode_arrays(sets["train"])
@@ -242,15 +285,38 @@ def main() -> None:
         fit(policy, list(policy.parameters()), data, epochs=args.epochs, batch_size=64, lr=3e-4,
             out_dir=out / f"scratch-e{args.epochs}", use_goals=True, checkpoint_every=100)
         record("scratch", {"goal_information": info(policy),
-                           "success": success(policy, args.family, sets["validation"], goal_images, args.trials_success)})
+                           "success": success(policy, args.family, evaluation, goal_images, args.trials_success)})
+    if "table" in rungs:
+        variants = load_params().variants
+        rows = {"base": success(base, args.family, evaluation, None),
+                "baseline": success(tuned(BASELINE, f"baseline-{tag}"), args.family, evaluation, None)}
+        gift = tuned(GIFT, f"gift-{tag}")
+        rows["gift"] = success(gift, args.family, evaluation, goal_images)
+        rows["gift@degraded"] = success(gift, args.family, evaluation,
+                                        [blur_noise(g, e.seed) for g, e in zip(goal_images, evaluation)])
+        rows["gift@shuffled"] = success(gift, args.family, evaluation, shuffled_goals)
+        for name in ABLATIONS:
+            rows[name] = success(tuned(variants[name], f"{name}-{tag}"), args.family, evaluation, goal_images)
+        pairs = [("gift", "baseline"), ("gift", "base"), ("gift", "gift@degraded"), ("gift", "gift@shuffled"),
+                 *(("gift", name) for name in ABLATIONS), *((name, "baseline") for name in ABLATIONS)]
+        record("table", {"split": args.split, "rows": rows,
+                         "differences": {f"{a} - {b}": paired_difference(rows[a], rows[b]) for a, b in pairs}})
+        for name, row in rows.items():
+            print(f"{name:14s} {row['successes']:3d}/{row['trials']}", flush=True)
+        for name, d in report["table"]["differences"].items():
+            i = d["difference"]
+            print(f"{name:28s} {100 * i['estimate']:+6.1f} [{100 * i['low']:+.1f}, {100 * i['high']:+.1f}]"
+                  f"  wins {d['wins']} losses {d['losses']}", flush=True)
     if "oracle" in rungs:     # target xy in the state, no goal image
         oracle_train = with_target(sets["train"], xy["train"])
-        pretrain(args.backbone, oracle_train, features["train"], train_params, out / f"oracle-e{args.epochs}", progress=False)
+        if not (out / f"oracle-e{args.epochs}" / "train_log.json").exists():
+            pretrain(args.backbone, oracle_train, features["train"], train_params, out / f"oracle-e{args.epochs}",
+                     progress=False)
         oracle = load_policy(out / f"oracle-e{args.epochs}")
-        xy_of_seed = {e.seed: xy["validation"][i] for i, e in enumerate(sets["validation"])}
+        xy_of_seed = {e.seed: xy[args.split][i] for i, e in enumerate(evaluation)}
         record("oracle", {"goal_information": {split: oracle_information(oracle, sets[split], features[split], xy[split])
                                                for split in ("held_out", "validation")},
-                          "success": success(TargetInState(oracle, xy_of_seed), args.family, sets["validation"], None, args.trials_success)})
+                          "success": success(TargetInState(oracle, xy_of_seed), args.family, evaluation, None, args.trials_success)})
 
 
 if __name__ == "__main__":
