@@ -276,16 +276,21 @@ def main() -> None:
             record("gift_all_minus_baseline_all", paired_difference(report["gift_all"]["success"],
                                                                     report["baseline_all"]["success"]))
     if "scratch" in rungs:    # goal-conditioned from the start, everything trained, the pretrain budget
-        torch.manual_seed(0)
-        states, actions = episode_arrays(sets["train"])
-        policy = make_policy(args.backbone, state_dim=states.shape[1])
-        policy.set_normalization(states, actions)
-        policy = policy.with_goal_injection()
-        data = FrameDataset(sets["train"], features["train"], policy.config.chunk_size)
-        fit(policy, list(policy.parameters()), data, epochs=args.epochs, batch_size=64, lr=3e-4,
-            out_dir=out / f"scratch-e{args.epochs}", use_goals=True, checkpoint_every=100)
+        scratch_dir = out / f"scratch-e{args.epochs}"
+        if not (scratch_dir / "train_log.json").exists():
+            torch.manual_seed(0)
+            states, actions = episode_arrays(sets["train"])
+            policy = make_policy(args.backbone, state_dim=states.shape[1])
+            policy.set_normalization(states, actions)
+            policy = policy.with_goal_injection()
+            data = FrameDataset(sets["train"], features["train"], policy.config.chunk_size)
+            fit(policy, list(policy.parameters()), data, epochs=args.epochs, batch_size=64, lr=3e-4,
+                out_dir=scratch_dir, use_goals=True, checkpoint_every=100)
+        policy = load_policy(scratch_dir)
         record("scratch", {"goal_information": info(policy),
-                           "success": success(policy, args.family, evaluation, goal_images, args.trials_success)})
+                           "success": success(policy, args.family, evaluation, goal_images, args.trials_success),
+                           "success_shuffled_goal": success(policy, args.family, evaluation, shuffled_goals,
+                                                            args.trials_success)})
     if "table" in rungs:
         variants = load_params().variants
         rows = {"base": success(base, args.family, evaluation, None),

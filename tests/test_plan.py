@@ -45,7 +45,9 @@ def test_the_plan_replays_the_two_job_run_and_predicts_its_order(api_url, tmp_pa
     from flows.plan import measured_seconds
     from tasks.cli import app
 
-    sleeps = {"a": 4, "b": 4, "z": 1, "y": 1, "x": 1}
+    # a and b outlast the z -> y chain by far more than a stage's start-up varies (2-4 s on busy cores): with
+    # a = 4 s, a's end and y's raced, and x and b then started in either order
+    sleeps = {"a": 10, "b": 10, "z": 1, "y": 1, "x": 1}
     repo = dvc_repo(tmp_path / "repo", {
         name: {"cmd": STAMP.format(sleep=sleeps[name], out=f"{name}.txt"), "outs": [f"{name}.txt"],
                **({"deps": [f"{dep}.txt" for dep in NEEDS[name]]} if NEEDS[name] else {})} for name in NEEDS})
