@@ -18,6 +18,9 @@ Goal information = shuffled / true held-out action error (gift_core.goal_info) w
 the oracle's is the same with another episode's target in the state.
 
     nice -n 10 python bench/goal_ladder.py --family place_at_goal --train 60 --steps 500 --out /tmp/ladder
+
+Choose a recipe on the validation seeds (--tune-seed N for more training runs of it, --pool to pool them), then
+run it once with --split test (evaluate.seed_offset seeds; goal information stays on held-out and validation).
 """
 
 from __future__ import annotations
