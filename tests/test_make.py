@@ -6,9 +6,10 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 # Diagnostics, not speed benches: they read a finished pipeline's outputs (editor_ceiling, vae_recipe,
-# editor_steps) or train policies for hours (goal_ladder, localization_probe), so `make bench` must skip them.
+# editor_steps), need a pipeline repo named on the command line (stage_startup) or train policies for hours
+# (goal_ladder, localization_probe), so `make bench` must skip them.
 DIAGNOSTIC_BENCHES = {"editor_ceiling.py", "vae_recipe.py", "editor_steps.py", "goal_ladder.py",
-                      "localization_probe.py"}
+                      "localization_probe.py", "stage_startup.py"}
 
 
 def benches_run_by_make_bench() -> set[str]:
@@ -23,3 +24,9 @@ def test_make_bench_runs_every_speed_bench_and_no_diagnostic():
     assert benches_run_by_make_bench() == every_bench - DIAGNOSTIC_BENCHES
     for name in DIAGNOSTIC_BENCHES:   # the marker the Makefile selects on
         assert "# bench: diagnostic" in (REPO / "bench" / name).read_text(), name
+
+
+def test_every_bench_make_bench_runs_needs_no_argument():
+    """`make bench` runs each with no arguments: a required option would stop the loop (stage_startup's --repo did)."""
+    for name in benches_run_by_make_bench():
+        assert "required=True" not in (REPO / "bench" / name).read_text(), name
