@@ -53,7 +53,7 @@ test: setup
 test-fast: setup
 	$(PYTEST) -m "not slow" $(TESTS)
 
-# the speed benches: the diagnostic ones (marked "# bench: diagnostic") need a finished pipeline or hours
+# the speed benches: the diagnostic ones (marked "# bench: diagnostic") need a pipeline repo or hours
 SPEED_BENCHES = $(shell grep -L '^# bench: diagnostic' bench/*.py)
 
 bench: setup

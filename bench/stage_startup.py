@@ -1,3 +1,4 @@
+# bench: diagnostic: needs a pipeline repo (--repo), so `make bench` skips it; run it by hand
 """Stage start-up: a few cheap real stages run as `python -m tasks.cli run-stage ...`, each in a process of
 its own (today's `dvc repro`) vs through the zygote (tasks/zygote.py, as `gift pipeline` runs them).
 
