@@ -30,3 +30,15 @@ def test_every_bench_make_bench_runs_needs_no_argument():
     """`make bench` runs each with no arguments: a required option would stop the loop (stage_startup's --repo did)."""
     for name in benches_run_by_make_bench():
         assert "required=True" not in (REPO / "bench" / name).read_text(), name
+
+
+def test_the_train_speed_bench_trains_through_fit():
+    """bench/train_speed.py feeds `fit` synthetic frames: they must keep `fit`'s data contract (its
+    fingerprint() stopped the bench once)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("train_speed", REPO / "bench" / "train_speed.py")
+    train_speed = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(train_speed)
+    seconds, loss = train_speed.run("mini-openvla", "finetune", "float32", 2)
+    assert seconds > 0 and loss == loss   # trained: a finite loss
