@@ -22,7 +22,7 @@ import torch
 
 from gift_core.encoders import FEATURE_SHAPE, TEXT_DIM
 from gift_core.policies import POLICIES, make_policy
-from gift_core.train import fit
+from gift_core.train import checksum, fit
 
 STATE_DIM = 7
 
@@ -42,6 +42,9 @@ class SyntheticFrames:
 
     def __len__(self) -> int:
         return len(self.state)
+
+    def fingerprint(self) -> list:   # fit's run key
+        return checksum([self.f_t, self.f_g, self.text, self.state, self.actions])
 
     def batch(self, index: torch.Tensor, use_goals: bool) -> dict[str, torch.Tensor]:
         batch = {"f_t": self.f_t[index], "text": self.text[index], "state": self.state[index],
