@@ -44,13 +44,18 @@ from gift_core.features import encode_episodes, episode_arrays
 from gift_core.policies import load_policy, make_policy
 from gift_core.sim.base import EpisodeSpec
 from gift_core.sim.registry import make_env
-from gift_core.stats import difference_interval, ratio_interval, wilson
-from gift_core.train import FrameDataset, finetune, fit, pretrain
+from gift_core.stats import Interval, difference_interval, ratio_interval, wilson
+from gift_core.train import TRAIN_LOG, FrameDataset, finetune, fit, pretrain
 
 GIFT = VariantParams(goal=True)
 BASELINE = VariantParams(goal=False)
-SEEDS = {"train": 0, "held_out": 50_000, "validation": 200_000, "test": 100_000}   # test: evaluate.seed_offset
+SEEDS = {"train": 0, "held_out": 50_000}   # validation and test: params.yaml's evaluate seed offsets
 ABLATIONS = ("no_contrast", "film", "cross_attn", "no_language")
+
+
+def trained(run_dir: Path) -> bool:
+    """Whether a training run finished there (fit writes its log last)."""
+    return (run_dir / TRAIN_LOG).exists()
 
 
 def cached(path: Path, make):
@@ -140,12 +145,18 @@ def success(policy, family, episodes, goals: list | None, run: bool = True) -> d
             "by_seed": {str(r.seed): bool(r.success) for r in results}}
 
 
+def paired_outcomes(runs_by_policy: list[list[dict]]) -> np.ndarray:
+    """(policies, runs, seeds) outcomes of `success` records, on the seeds every record ran; runs are the strata."""
+    records = [r for runs in runs_by_policy for r in runs]
+    seeds = sorted(set.intersection(*(set(r["by_seed"]) for r in records)), key=int)
+    return np.array([[[r["by_seed"][s] for s in seeds] for r in runs] for runs in runs_by_policy], dtype=float)
+
+
 def paired_difference(a: dict, b: dict) -> dict:
     """Success of a minus b on the seeds both ran, with the paired bootstrap interval, wins and losses."""
-    seeds = sorted(set(a["by_seed"]) & set(b["by_seed"]), key=int)
-    outcomes = np.array([[[a["by_seed"][s] for s in seeds]], [[b["by_seed"][s] for s in seeds]]], dtype=float)
+    outcomes = paired_outcomes([[a], [b]])
     wins, losses = int((outcomes[0] > outcomes[1]).sum()), int((outcomes[0] < outcomes[1]).sum())
-    return {"trials": len(seeds), "difference": dataclasses.asdict(difference_interval(outcomes, 0, 1)),
+    return {"trials": outcomes.shape[2], "difference": dataclasses.asdict(difference_interval(outcomes, 0, 1)),
             "wins": wins, "losses": losses}
 
 
@@ -155,9 +166,8 @@ def pooled(paths: list[Path]) -> None:
     runs = [json.loads(p.read_text()) for p in paths]
     rows = [(r["table"]["rows"] if "table" in r else {k: r[k]["success"] for k in ("gift", "baseline")}) for r in runs]
     names = [n for n in rows[0] if all(n in r for r in rows)]
-    seeds = sorted(set.intersection(*(set(r[n]["by_seed"]) for r in rows for n in names)), key=int)
-    outcomes = np.array([[[r[n]["by_seed"][s] for s in seeds] for r in rows] for n in names], dtype=float)
-    print(f"{len(paths)} runs x {len(seeds)} paired seeds")
+    outcomes = paired_outcomes([[r[n] for r in rows] for n in names])
+    print(f"{len(paths)} runs x {outcomes.shape[2]} paired seeds")
     for i, name in enumerate(names):
         print(f"{name:14s} {100 * outcomes[i].mean():5.1f}%  per run {[int(x) for x in outcomes[i].sum(1)]}")
     for name in names:
@@ -192,6 +202,8 @@ def main() -> None:
     if args.pool:
         return pooled(args.pool)
     torch.set_num_threads(1)
+    params = load_params()
+    seeds = {**SEEDS, "validation": params.evaluate.validation_seed_offset, "test": params.evaluate.seed_offset}
     tune_n = args.tune_train or args.train
     out = args.out / f"{args.family}-{args.train}-{args.backbone}"
     out.mkdir(parents=True, exist_ok=True)
@@ -199,11 +211,11 @@ def main() -> None:
     sizes = {"train": args.train, "held_out": args.held_out, "validation": args.trials, args.split: args.trials}
     if tune_n != args.train:
         sizes["tune"] = tune_n
-        SEEDS["tune"] = SEEDS["train"]
+        seeds["tune"] = seeds["train"]
     sets = {name: cached(args.out / f"{args.family}-{name}-{n}.pkl",
                          lambda name=name, n=n: list(record_demos("tabletop", [args.family], setting="visual_matching",
                                                                   episodes_per_task=n, image_size=128,
-                                                                  seed=SEEDS[name])))
+                                                                  seed=seeds[name])))
             for name, n in sizes.items()}
     features = {name: cached(args.out / f"{args.family}-{name}-{n}.features.pkl",
                              lambda name=name: encode_episodes(sets[name])) for name, n in sizes.items()}
@@ -243,14 +255,14 @@ def main() -> None:
         report_path.write_text(json.dumps(report, indent=1))
 
     def tuned(variant, name):   # a fine-tune of the base, reused when its run finished before
-        if not (out / name / "train_log.json").exists():
+        if not trained(out / name):
             finetune(out / f"base-e{args.epochs}", variant, sets[tune], features[tune], tune_params, out / name,
                      seed=args.tune_seed, progress=False)
         return load_policy(out / name)
 
     need_base = {"base", "gift", "baseline", "gift_all", "table"} & set(rungs)
     if need_base:
-        if not (out / f"base-e{args.epochs}" / "train_log.json").exists():
+        if not trained(out / f"base-e{args.epochs}"):
             pretrain(args.backbone, sets["train"], features["train"], train_params, out / f"base-e{args.epochs}", progress=False)
         base = load_policy(out / f"base-e{args.epochs}")
         if "base" in rungs and args.trials_success:
@@ -280,7 +292,7 @@ def main() -> None:
                                                                     report["baseline_all"]["success"]))
     if "scratch" in rungs:    # goal-conditioned from the start, everything trained, the pretrain budget
         scratch_dir = out / f"scratch-e{args.epochs}"
-        if not (scratch_dir / "train_log.json").exists():
+        if not trained(scratch_dir):
             torch.manual_seed(0)
             states, actions = episode_arrays(sets["train"])
             policy = make_policy(args.backbone, state_dim=states.shape[1])
@@ -295,7 +307,7 @@ def main() -> None:
                            "success_shuffled_goal": success(policy, args.family, evaluation, shuffled_goals,
                                                             args.trials_success)})
     if "table" in rungs:
-        variants = load_params().variants
+        variants = params.variants
         rows = {"base": success(base, args.family, evaluation, None),
                 "baseline": success(tuned(BASELINE, f"baseline-{tag}"), args.family, evaluation, None)}
         gift = tuned(GIFT, f"gift-{tag}")
@@ -312,12 +324,11 @@ def main() -> None:
         for name, row in rows.items():
             print(f"{name:14s} {row['successes']:3d}/{row['trials']}", flush=True)
         for name, d in report["table"]["differences"].items():
-            i = d["difference"]
-            print(f"{name:28s} {100 * i['estimate']:+6.1f} [{100 * i['low']:+.1f}, {100 * i['high']:+.1f}]"
-                  f"  wins {d['wins']} losses {d['losses']}", flush=True)
+            print(f"{name:28s} {Interval(**d['difference']).percent(signed=True)}  wins {d['wins']} losses {d['losses']}",
+                  flush=True)
     if "oracle" in rungs:     # target xy in the state, no goal image
         oracle_train = with_target(sets["train"], xy["train"])
-        if not (out / f"oracle-e{args.epochs}" / "train_log.json").exists():
+        if not trained(out / f"oracle-e{args.epochs}"):
             pretrain(args.backbone, oracle_train, features["train"], train_params, out / f"oracle-e{args.epochs}",
                      progress=False)
         oracle = load_policy(out / f"oracle-e{args.epochs}")
