@@ -11,6 +11,10 @@ goal information on their expert episodes, and closed-loop success with their GT
   gift      GIFT as the paper specifies (Proj_g, injection, head trained) from base; and `baseline`, the
             no-goal continuation at the same budget; `gift_all`: GIFT with everything trained (a lever), and
             `baseline_all`, the no-goal continuation with everything trained;
+  gift_lora GIFT plus peft LoRA (--lora-rank) on the trunk's attention and MLP, as the paper trains pi0.5 with LoRA
+            on its VLM, and `baseline_lora`, its no-goal twin (LoRA merged into the trunk after training);
+  gift_lr   GIFT with Proj_g and the injection layer at --injector-lr-scale times the head's learning rate (a
+            departure from the paper, which has one rate), against the same `baseline`;
   table     the paper's rows on one recipe, paired on the --split seeds: base, the no-goal fine-tune, GIFT with GT,
             degraded (blur_noise) and another episode's goals, and the ablation variants of params.yaml
             (no_contrast, film, cross_attn, no_language), each with GT goals; differences with paired intervals.
@@ -195,6 +199,9 @@ def main() -> None:
     parser.add_argument("--tune-seed", type=int, default=0, help="seed of the fine-tunes (the injector's init and "
                         "the batch order): a second training run of the same recipe")
     parser.add_argument("--rungs", default="probe,base,gift,baseline,gift_all,scratch,oracle")
+    parser.add_argument("--lora-rank", type=int, default=8, help="gift_lora: LoRA rank on the trunk")
+    parser.add_argument("--injector-lr-scale", type=float, default=10.0, help="gift_lr: the injector's learning "
+                        "rate over the head's")
     parser.add_argument("--out", type=Path, default=Path("/tmp/ladder"))
     parser.add_argument("--pool", type=Path, nargs="+", help="print GIFT's paired differences pooled over these "
                         "ladder JSONs (training runs of one recipe and split) and exit")
@@ -260,7 +267,7 @@ def main() -> None:
                      seed=args.tune_seed, progress=False)
         return load_policy(out / name)
 
-    need_base = {"base", "gift", "baseline", "gift_all", "table"} & set(rungs)
+    need_base = {"base", "gift", "baseline", "gift_all", "gift_lora", "gift_lr", "table"} & set(rungs)
     if need_base:
         if not trained(out / f"base-e{args.epochs}"):
             pretrain(args.backbone, sets["train"], features["train"], train_params, out / f"base-e{args.epochs}", progress=False)
@@ -277,19 +284,52 @@ def main() -> None:
                                                evaluation, None, args.trials_success)})
         if "gift" in report and args.trials_success:
             record("gift_minus_baseline", paired_difference(report["gift"]["success"], report["baseline"]["success"]))
-    if "gift_all" in rungs:   # lever: what trains (everything, as a full fine-tune), and its no-goal twin
-        for name, use_goals in (("gift_all", True), ("baseline_all", False)):
+
+    def tuned_lever(name, use_goals, trainable_of):   # a fine-tune of the base with its own trainable set
+        run_dir = out / f"{name}-{tag}"
+        if not trained(run_dir):
+            torch.manual_seed(args.tune_seed)
             policy = load_policy(out / f"base-e{args.epochs}")
             policy = policy.with_goal_injection() if use_goals else policy
-            data = FrameDataset(sets[tune], features[tune], policy.config.chunk_size)
-            fit(policy, list(policy.parameters()), data, epochs=1, steps=args.steps, batch_size=32, lr=3e-4,
-                out_dir=out / f"{name}-{tag}", use_goals=use_goals, seed=args.tune_seed, checkpoint_every=100)
-            record(name, {**({"goal_information": info(policy)} if use_goals else {}),
-                          "success": success(policy, args.family, evaluation, goal_images if use_goals else None,
-                                             args.trials_success)})
+            trainable = trainable_of(policy)
+            lora = any("lora_" in n for n, _ in policy.named_parameters())
+            fit(policy, trainable, FrameDataset(sets[tune], features[tune], policy.config.chunk_size),
+                epochs=1, steps=args.steps, batch_size=32, lr=3e-4, out_dir=run_dir, use_goals=use_goals,
+                seed=args.tune_seed, checkpoint_every=100, finalize=(lambda p: p.merge_trunk_lora()) if lora else None)
+        return load_policy(run_dir)
+
+    def record_lever(name, policy, use_goals):
+        record(name, {**({"goal_information": info(policy)} if use_goals else {}),
+                      "success": success(policy, args.family, evaluation, goal_images if use_goals else None,
+                                         args.trials_success),
+                      **({"success_shuffled_goal": success(policy, args.family, evaluation, shuffled_goals,
+                                                           args.trials_success)} if use_goals else {})})
+
+    if "gift_all" in rungs:   # lever: what trains (everything, as a full fine-tune), and its no-goal twin
+        for name, use_goals in (("gift_all", True), ("baseline_all", False)):
+            record_lever(name, tuned_lever(name, use_goals, lambda p: list(p.parameters())), use_goals)
         if args.trials_success:
             record("gift_all_minus_baseline_all", paired_difference(report["gift_all"]["success"],
                                                                     report["baseline_all"]["success"]))
+    if "gift_lora" in rungs:  # lever: LoRA on the trunk (the paper's pi0.5 recipe), and its no-goal twin
+        for name, use_goals in ((f"gift_lora{args.lora_rank}", True), (f"baseline_lora{args.lora_rank}", False)):
+            record_lever(name, tuned_lever(name, use_goals, lambda p: p.freeze_for_finetune()
+                                           + p.add_trunk_lora(args.lora_rank)), use_goals)
+        if args.trials_success:
+            record(f"gift_lora{args.lora_rank}_minus_baseline_lora{args.lora_rank}", paired_difference(
+                report[f"gift_lora{args.lora_rank}"]["success"], report[f"baseline_lora{args.lora_rank}"]["success"]))
+    if "gift_lr" in rungs:    # lever (a departure): the injector at its own, larger learning rate
+        name = f"gift_lr{args.injector_lr_scale:g}"
+
+        def injector_faster(policy):
+            policy.freeze_for_finetune()
+            injector = [p for k in ("proj_g", "injection") for p in policy.gift_parameter_groups()[k]]
+            return [{"params": injector, "lr": 3e-4 * args.injector_lr_scale},
+                    {"params": policy.gift_parameter_groups()["action_head"]}]
+
+        record_lever(name, tuned_lever(name, True, injector_faster), True)
+        if args.trials_success and "baseline" in report:
+            record(f"{name}_minus_baseline", paired_difference(report[name]["success"], report["baseline"]["success"]))
     if "scratch" in rungs:    # goal-conditioned from the start, everything trained, the pretrain budget
         scratch_dir = out / f"scratch-e{args.epochs}"
         if not trained(scratch_dir):

@@ -169,11 +169,15 @@ def epoch_order(n: int, seed: int, epoch: int) -> torch.Tensor:
     return torch.randperm(n, generator=torch.Generator().manual_seed(seed * 1_000_003 + epoch))
 
 
-def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset, *, epochs: int,
+def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter] | list[dict], data: FrameDataset, *, epochs: int,
         batch_size: int, steps: int | None = None, lr: float, out_dir: str | Path, use_goals: bool, seed: int = 0,
         checkpoint_every: int = 200, stop_after: int | None = None, progress: bool = False,
-        precision: str = "float32") -> TrainResult:
+        precision: str = "float32", finalize=None) -> TrainResult:
     """Train `trainable` (the rest must already be frozen), resuming from out_dir's latest checkpoint.
+
+    `trainable` is a list of parameters, or of torch parameter groups ({"params": [...], "lr": ...}) for groups
+    at their own learning rate. `finalize(policy)`, when given, runs once training ends, before the final save
+    (e.g. merging LoRA into the weights).
 
     The budget is `steps` optimiser steps when given, else `epochs` passes over the data. `precision="bfloat16"`
     runs the forward under torch.autocast (bf16 matmuls, on CPU and CUDA alike); weights, gradients and the
@@ -181,7 +185,9 @@ def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset
     the precision used is in the result and the train log, as it depends on the machine."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    optimizer = torch.optim.AdamW(trainable, lr=lr, weight_decay=0.0)
+    groups = trainable if trainable and isinstance(trainable[0], dict) else [{"params": trainable}]
+    trainable = [p for group in groups for p in group["params"]]
+    optimizer = torch.optim.AdamW(groups, lr=lr, weight_decay=0.0)
     noise = torch.Generator().manual_seed(seed)
     steps_per_epoch = math.ceil(len(data) / batch_size)
     total = steps or epochs * steps_per_epoch
@@ -190,7 +196,8 @@ def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset
     precision = resolve_precision(precision, device)
     saved = checkpoint_dir(out_dir)
     key = run_key(policy, data, total=total, batch_size=batch_size, lr=lr, seed=seed, use_goals=use_goals,
-                  precision=precision, trainable=[list(p.shape) for p in trainable])
+                  precision=precision, trainable=[list(p.shape) for p in trainable],
+                  **({"group_lrs": [g.get("lr", lr) for g in groups]} if len(groups) > 1 else {}))
     existing = checkpoints(saved)
     resumed = load_checkpoint(existing[-1], policy, optimizer, noise, key) if existing else None
     if resumed:
@@ -225,7 +232,7 @@ def fit(policy: MiniVLA, trainable: list[torch.nn.Parameter], data: FrameDataset
     if step >= total:
         log = {"steps": step, "epochs": epochs, "steps_per_epoch": steps_per_epoch, "samples": len(data),
                "precision": precision, "losses": losses, "final_loss": float(np.mean(losses[-steps_per_epoch:]))}
-        save_final(out_dir, policy.eval(), log)
+        save_final(out_dir, (finalize(policy) if finalize else policy).eval(), log)
         shutil.rmtree(saved, ignore_errors=True)
         result.finished = True
     return result

@@ -185,3 +185,44 @@ def test_a_finetune_gives_the_same_weights_in_two_processes(base_dir, tmp_path):
     assert injector, sorted(first)
     assert first.keys() == second.keys()
     assert [name for name in first if not torch.equal(first[name], second[name])] == []
+
+
+def test_trunk_lora_starts_as_the_base_and_merges_into_what_it_trained(base_dir):
+    """LoRA on the trunk keeps the base at step 0; merged, an eval-mode policy acts as the trained LoRA did.
+    Unmerged it would not: nn.TransformerEncoderLayer's eval fast path reads the base weights and skips LoRA."""
+    base = load_policy(base_dir).eval()
+    inputs = random_inputs()
+    with torch.no_grad():
+        before = base.encode_context(inputs["f_t"], inputs["text"], inputs["state"])
+    policy = load_policy(base_dir)
+    lora = policy.add_trunk_lora(rank=4)
+    assert lora and all(p.requires_grad for p in lora)
+    with torch.no_grad():
+        assert torch.allclose(policy.eval().encode_context(inputs["f_t"], inputs["text"], inputs["state"]), before)
+        for p in lora:
+            p.add_(0.1 * torch.randn_like(p))
+        trained = policy.train().encode_context(inputs["f_t"], inputs["text"], inputs["state"])
+        skipped = policy.eval().encode_context(inputs["f_t"], inputs["text"], inputs["state"])
+        merged = policy.merge_trunk_lora().eval().encode_context(inputs["f_t"], inputs["text"], inputs["state"])
+    assert not torch.allclose(trained, before, atol=1e-3)
+    assert torch.allclose(skipped, before, atol=1e-5)   # the fast path the merge exists for
+    assert torch.allclose(merged, trained, atol=1e-4)
+    assert not any("lora_" in name for name in policy.state_dict())
+
+
+def test_fit_trains_parameter_groups_at_their_rates_and_finalizes_before_saving(data, base_dir, tmp_path):
+    from gift_core.train import fit
+
+    policy = load_policy(base_dir).with_goal_injection()
+    policy.freeze_for_finetune()
+    groups = policy.gift_parameter_groups()
+    injector = groups["proj_g"] + groups["injection"]
+    frozen_head = {k: v.clone() for k, v in policy.action_head.state_dict().items()}
+    finalized = []
+    result = fit(policy, [{"params": injector, "lr": 1e-2}, {"params": groups["action_head"], "lr": 0.0}],
+                 FrameDataset(data[0], data[1], policy.config.chunk_size), epochs=1, steps=3, batch_size=8, lr=1e-3,
+                 out_dir=tmp_path / "run", use_goals=True, finalize=lambda p: finalized.append(p) or p)
+    assert result.finished and finalized == [policy]
+    saved = load_policy(tmp_path / "run")
+    assert all(torch.equal(v, saved.action_head.state_dict()[k]) for k, v in frozen_head.items())   # lr 0
+    assert saved.injector.zero_conv.weight.abs().sum() > 0   # its group trained

@@ -32,6 +32,7 @@ from gift_core.encoders import FEATURE_SHAPE, TEXT_DIM, encode_images, encode_te
 from gift_core.injection import GoalInjector
 
 CONFIG_NAME = "config.json"
+TRUNK_LORA_TARGETS = ("self_attn", "linear1", "linear2")   # per nn.TransformerEncoderLayer
 WEIGHTS_NAME = "model.safetensors"
 
 
@@ -144,6 +145,26 @@ class MiniVLA(nn.Module):
         for parameter in trainable:
             parameter.requires_grad_(True)
         return trainable
+
+    def add_trunk_lora(self, rank: int, alpha: float | None = None) -> list[nn.Parameter]:
+        """peft LoRA of `rank` on every trunk layer's attention and MLP (a training-time parametrisation: call
+        `merge_trunk_lora` before evaluating or saving). Returns the LoRA parameters, trainable."""
+        from peft import LoraConfig, get_peft_model
+
+        if rank < 1:
+            raise ValueError(f"trunk LoRA rank must be >= 1, got {rank}")
+        self.trunk = get_peft_model(self.trunk, LoraConfig(r=rank, lora_alpha=alpha or 2 * rank,
+                                                           target_modules=list(TRUNK_LORA_TARGETS)))
+        return [p for p in self.trunk.parameters() if p.requires_grad]
+
+    def merge_trunk_lora(self) -> "MiniVLA":
+        """Fold the trunk's LoRA into its weights (peft's merge_and_unload). Needed, not only tidy: in eval mode
+        nn.TransformerEncoderLayer's fast path reads the base weights directly and would skip LoRA."""
+        from peft import PeftModel
+
+        if isinstance(self.trunk, PeftModel):
+            self.trunk = self.trunk.merge_and_unload()
+        return self
 
     def with_goal_injection(self, semantic_contrast: bool = True, injection: str = "zeroconv",
                             use_language: bool = True) -> "MiniVLA":
