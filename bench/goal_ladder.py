@@ -48,6 +48,7 @@ from gift_core.features import encode_episodes, episode_arrays
 from gift_core.policies import load_policy, make_policy
 from gift_core.sim.base import EpisodeSpec
 from gift_core.sim.registry import make_env
+from gift_core.atomic import write_file
 from gift_core.stats import Interval, difference_interval, ratio_interval, wilson
 from gift_core.train import TRAIN_LOG, FrameDataset, finetune, fit, pretrain
 
@@ -256,10 +257,12 @@ def main() -> None:
                         if k in ("true", "shuffled", "no_info", "ratios", "episodes", "shuffled_within_task")}
                 for split in ("held_out", "validation")}
 
-    def record(name, result):   # into the recipe's JSON, beside the rungs earlier runs of it recorded
-        report[name] = result
+    def record(name, result):   # into the recipe's JSON, beside the rungs other runs of it recorded (re-read:
+        report[name] = result       # two ladders of one recipe may run at once)
         print(name, json.dumps(result), f"[{time.perf_counter() - started:.0f} s]", flush=True)
-        report_path.write_text(json.dumps(report, indent=1))
+        on_disk = json.loads(report_path.read_text()) if report_path.exists() else {}
+        report.update({k: v for k, v in on_disk.items() if k not in report})
+        write_file(report_path, json.dumps({**on_disk, **report}, indent=1))
 
     def tuned(variant, name):   # a fine-tune of the base, reused when its run finished before
         if not trained(out / name):
