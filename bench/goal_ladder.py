@@ -188,6 +188,8 @@ def main() -> None:
     parser.add_argument("--train", type=int, default=60)
     parser.add_argument("--tune-train", type=int, default=0, help="fine-tune demos (default: --train); seeds 0.., "
                         "a superset of the base's")
+    parser.add_argument("--tune-fresh", type=int, default=0, help="fine-tune on this many demos the base never saw "
+                        "(the seeds after its --train), instead of the base's own demos")
     parser.add_argument("--held-out", type=int, default=12)
     parser.add_argument("--trials", type=int, default=12)
     parser.add_argument("--split", choices=("validation", "test"), default="validation",
@@ -217,19 +219,27 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     rungs = args.rungs.split(",")
     sizes = {"train": args.train, "held_out": args.held_out, "validation": args.trials, args.split: args.trials}
-    if tune_n != args.train:
+    if args.tune_fresh and args.tune_train:
+        parser.error("--tune-fresh and --tune-train are two choices of the fine-tune's demos: give one")
+    if args.tune_fresh:   # recorded under their own name: seeds train..train+N-1
+        sizes["fresh"] = args.tune_fresh
+        seeds["fresh"] = seeds["train"] + args.train
+    elif tune_n != args.train:
         sizes["tune"] = tune_n
         seeds["tune"] = seeds["train"]
-    sets = {name: cached(args.out / f"{args.family}-{name}-{n}.pkl",
+    stem = {name: f"{args.family}-{name}-{n}" + (f"-from{seeds[name]}" if name == "fresh" else "")
+            for name, n in sizes.items()}
+    sets = {name: cached(args.out / f"{stem[name]}.pkl",
                          lambda name=name, n=n: list(record_demos("tabletop", [args.family], setting="visual_matching",
                                                                   episodes_per_task=n, image_size=128,
                                                                   seed=seeds[name])))
             for name, n in sizes.items()}
-    features = {name: cached(args.out / f"{args.family}-{name}-{n}.features.pkl",
-                             lambda name=name: encode_episodes(sets[name])) for name, n in sizes.items()}
+    features = {name: cached(args.out / f"{stem[name]}.features.pkl", lambda name=name: encode_episodes(sets[name]))
+                for name in sizes}
     xy = {name: targets(args.family, episodes) for name, episodes in sets.items()}
     started = time.perf_counter()
-    tag = f"e{args.epochs}-{tune_n}demos-{args.steps}" + (f"-seed{args.tune_seed}" if args.tune_seed else "")
+    demos = f"fresh{args.tune_fresh}" if args.tune_fresh else f"{tune_n}demos"
+    tag = f"e{args.epochs}-{demos}-{args.steps}" + (f"-seed{args.tune_seed}" if args.tune_seed else "")
     report_path = out / f"ladder-{tag}{'-test' if args.split == 'test' else ''}.json"
     report = json.loads(report_path.read_text()) if report_path.exists() else {}
     report["args"] = {k: str(v) for k, v in vars(args).items()}
@@ -246,7 +256,7 @@ def main() -> None:
         print("probe R^2", report["probe_r2"], flush=True)
 
     train_params = TrainParams(epochs=args.epochs, batch_size=64, lr=3e-4, checkpoint_every=100)
-    tune = "tune" if "tune" in sets else "train"
+    tune = next(name for name in ("fresh", "tune", "train") if name in sets)
     tune_params = TrainParams(epochs=1, steps=args.steps, batch_size=32, lr=3e-4, checkpoint_every=100)
     evaluation = sets[args.split]
     goal_images = [e.goal_image for e in evaluation]
