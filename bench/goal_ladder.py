@@ -165,20 +165,28 @@ def paired_difference(a: dict, b: dict) -> dict:
             "wins": wins, "losses": losses}
 
 
-def pooled(paths: list[Path]) -> None:
-    """GIFT minus the no-goal fine-tune over several training runs (ladder JSONs of one recipe and split):
-    every run a stratum of the paired bootstrap, so the estimate is the mean over runs."""
+def pooled(paths: list[Path], names: list[str] | None = None) -> None:
+    """The first of `names` (default: GIFT, against the no-goal fine-tune; a table's rows) minus each other over
+    several training runs (ladder JSONs of one recipe and split): every run a stratum of the paired bootstrap,
+    so the estimate is the mean over runs. A name with @shuffled is that rung with another episode's goal."""
     runs = [json.loads(p.read_text()) for p in paths]
-    rows = [(r["table"]["rows"] if "table" in r else {k: r[k]["success"] for k in ("gift", "baseline")}) for r in runs]
+
+    def rows_of(run):
+        if "table" in run and not names:   # GIFT first: the row the others are compared with
+            table = run["table"]["rows"]
+            return {"gift": table["gift"], **table}
+        return {n: run[n.split("@")[0]]["success_shuffled_goal" if n.endswith("@shuffled") else "success"]
+                for n in names or ("gift", "baseline")}
+
+    rows = [rows_of(r) for r in runs]
     names = [n for n in rows[0] if all(n in r for r in rows)]
     outcomes = paired_outcomes([[r[n] for r in rows] for n in names])
     print(f"{len(paths)} runs x {outcomes.shape[2]} paired seeds")
     for i, name in enumerate(names):
-        print(f"{name:14s} {100 * outcomes[i].mean():5.1f}%  per run {[int(x) for x in outcomes[i].sum(1)]}")
-    for name in names:
-        if name != "gift" and "gift" in names:
-            d = difference_interval(outcomes, names.index("gift"), names.index(name))
-            print(f"gift - {name:14s} {d.percent(signed=True)}")
+        print(f"{name:20s} {100 * outcomes[i].mean():5.1f}%  per run {[int(x) for x in outcomes[i].sum(1)]}")
+    for name in names[1:]:
+        d = difference_interval(outcomes, 0, names.index(name))
+        print(f"{names[0]} - {name:20s} {d.percent(signed=True)}")
 
 
 def main() -> None:
@@ -208,9 +216,11 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("/tmp/ladder"))
     parser.add_argument("--pool", type=Path, nargs="+", help="print GIFT's paired differences pooled over these "
                         "ladder JSONs (training runs of one recipe and split) and exit")
+    parser.add_argument("--pool-rows", help="with --pool: the rungs to pool, the first compared against each other "
+                        "(e.g. gift_lora8,baseline_lora8,gift@shuffled); default gift,baseline or a table's rows")
     args = parser.parse_args()
     if args.pool:
-        return pooled(args.pool)
+        return pooled(args.pool, args.pool_rows.split(",") if args.pool_rows else None)
     torch.set_num_threads(1)
     params = load_params()
     seeds = {**SEEDS, "validation": params.evaluate.validation_seed_offset, "test": params.evaluate.seed_offset}
