@@ -354,16 +354,16 @@ def main() -> None:
         if args.trials_success and "baseline" in report:
             record(f"{name}_minus_baseline", paired_difference(report[name]["success"], report["baseline"]["success"]))
     if "scratch" in rungs:    # goal-conditioned from the start, everything trained, the pretrain budget
-        scratch_dir = out / f"scratch-e{args.epochs}"
-        if not trained(scratch_dir):
-            torch.manual_seed(0)
+        scratch_dir = out / (f"scratch-e{args.epochs}" + (f"-seed{args.tune_seed}" if args.tune_seed else ""))
+        if not trained(scratch_dir):   # --tune-seed: another training run of it (init and batch order)
+            torch.manual_seed(args.tune_seed)
             states, actions = episode_arrays(sets["train"])
             policy = make_policy(args.backbone, state_dim=states.shape[1])
             policy.set_normalization(states, actions)
             policy = policy.with_goal_injection()
             data = FrameDataset(sets["train"], features["train"], policy.config.chunk_size)
             fit(policy, list(policy.parameters()), data, epochs=args.epochs, batch_size=64, lr=3e-4,
-                out_dir=scratch_dir, use_goals=True, checkpoint_every=100)
+                out_dir=scratch_dir, use_goals=True, seed=args.tune_seed, checkpoint_every=100)
         policy = load_policy(scratch_dir)
         record("scratch", {"goal_information": info(policy),
                            "success": success(policy, args.family, evaluation, goal_images, args.trials_success),
