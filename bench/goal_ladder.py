@@ -15,6 +15,9 @@ goal information on their expert episodes, and closed-loop success with their GT
             on its VLM, and `baseline_lora`, its no-goal twin (LoRA merged into the trunk after training);
   gift_lr   GIFT with Proj_g and the injection layer at --injector-lr-scale times the head's learning rate (a
             departure from the paper, which has one rate), against the same `baseline`;
+  anatomy   where each episode's cube ends (single-episode rollouts on the --split seeds): placed (success), on
+            the right pad but not placed, nearest the right pad but off it, nearest a wrong pad, or not moved;
+            for GIFT with GT and with another episode's goal, its no-goal twin, the scratch rung and the oracle
   table     the paper's rows on one recipe, paired on the --split seeds: base, the no-goal fine-tune, GIFT with GT,
             degraded (blur_noise) and another episode's goals, and the ablation variants of params.yaml
             (no_contrast, film, cross_attn, no_language), each with GT goals; differences with paired intervals.
@@ -149,6 +152,42 @@ def success(policy, family, episodes, goals: list | None, run: bool = True) -> d
     return {"successes": wins, "trials": len(results), "wilson": dataclasses.asdict(wilson(wins, len(results))),
             "by_seed": {str(r.seed): bool(r.success) for r in results}}
 
+
+OUTCOMES = ("placed", "on the pad, not placed", "right pad, off it", "wrong pad", "not moved")
+
+
+def cube_outcome(env, seed: int) -> str:
+    """Where a place_at_goal episode's cube ended, against the pads (its start: a fresh reset of the seed)."""
+    from gift_core.sim.tabletop import scene
+    from gift_core.sim.tabletop.tasks import SUCCESS
+
+    u = env.unwrapped
+    task, cube = u.task, u.object_pos(u.task.target)[:2]
+    success = SUCCESS[task.family](u, task)
+    distance = {m: float(np.linalg.norm(cube - u.fixture_pos(m)[:2])) for m in u.family.layout.marker_names}
+    nearest = min(distance, key=distance.get)
+    env.reset(seed=seed)
+    moved = float(np.linalg.norm(cube - u.object_pos(task.target)[:2]))
+    if success:
+        return OUTCOMES[0]
+    if moved < 0.03:
+        return OUTCOMES[4]
+    if nearest != task.reference:
+        return OUTCOMES[3]
+    return OUTCOMES[1] if distance[nearest] < scene.MARKER_RADIUS else OUTCOMES[2]
+
+
+def anatomy(policy, family, episodes, goals: list | None) -> dict:
+    """cube_outcome of single-episode rollouts on the seeds of `episodes`, with `goals` (None: no goal)."""
+    from gift_core.evaluate import rollout
+
+    outcomes = {}
+    for i, e in enumerate(episodes):
+        spec = EpisodeSpec("tabletop", family, "visual_matching", e.seed)
+        rollout(policy, spec, None if goals is None else goals[i],
+                inspect=lambda env, seed=e.seed: outcomes.__setitem__(str(seed), cube_outcome(env, seed)))
+    counts = {name: sum(o == name for o in outcomes.values()) for name in OUTCOMES}
+    return {"counts": counts, "by_seed": outcomes}
 
 def paired_outcomes(runs_by_policy: list[list[dict]]) -> np.ndarray:
     """(policies, runs, seeds) outcomes of `success` records, on the seeds every record ran; runs are the strata."""
@@ -290,7 +329,8 @@ def main() -> None:
                      seed=args.tune_seed, progress=False)
         return load_policy(out / name)
 
-    need_base = {"base", "gift", "baseline", "gift_all", "gift_lora", "gift_lr", "table"} & set(rungs)
+    scratch_dir = out / (f"scratch-e{args.epochs}" + (f"-seed{args.tune_seed}" if args.tune_seed else ""))
+    need_base = {"base", "gift", "baseline", "gift_all", "gift_lora", "gift_lr", "table", "anatomy"} & set(rungs)
     if need_base:
         if not trained(out / f"base-e{args.epochs}"):
             pretrain(args.backbone, sets["train"], features["train"], train_params, out / f"base-e{args.epochs}", progress=False)
@@ -354,7 +394,6 @@ def main() -> None:
         if args.trials_success and "baseline" in report:
             record(f"{name}_minus_baseline", paired_difference(report[name]["success"], report["baseline"]["success"]))
     if "scratch" in rungs:    # goal-conditioned from the start, everything trained, the pretrain budget
-        scratch_dir = out / (f"scratch-e{args.epochs}" + (f"-seed{args.tune_seed}" if args.tune_seed else ""))
         if not trained(scratch_dir):   # --tune-seed: another training run of it (init and batch order)
             torch.manual_seed(args.tune_seed)
             states, actions = episode_arrays(sets["train"])
@@ -399,6 +438,20 @@ def main() -> None:
         record("oracle", {"goal_information": {split: oracle_information(oracle, sets[split], features[split], xy[split])
                                                for split in ("held_out", "validation")},
                           "success": success(TargetInState(oracle, xy_of_seed), args.family, evaluation, None, args.trials_success)})
+    if "anatomy" in rungs:    # where the cube ends, for the policies this recipe trained (and scratch, oracle)
+        gift = tuned(GIFT, f"gift-{tag}")
+        policies = {"gift": (gift, goal_images), "gift@shuffled": (gift, shuffled_goals),
+                    "baseline": (tuned(BASELINE, f"baseline-{tag}"), None)}
+        if trained(scratch_dir):
+            policies["scratch"] = (load_policy(scratch_dir), goal_images)
+        if trained(out / f"oracle-e{args.epochs}"):
+            xy_of_seed = {e.seed: xy[args.split][i] for i, e in enumerate(evaluation)}
+            policies["oracle"] = (TargetInState(load_policy(out / f"oracle-e{args.epochs}"), xy_of_seed), None)
+        found = {name: anatomy(policy, args.family, evaluation, goals) for name, (policy, goals) in policies.items()}
+        record("anatomy", found)
+        print(f"{'':14s}" + "".join(f"{o:>24s}" for o in OUTCOMES))
+        for name, row in found.items():
+            print(f"{name:14s}" + "".join(f"{row['counts'][o]:24d}" for o in OUTCOMES), flush=True)
 
 
 if __name__ == "__main__":

@@ -62,9 +62,9 @@ class EpisodeResult:
 
 
 def rollout(policy: MiniVLA, spec: EpisodeSpec, goal_image: np.ndarray | None = None,
-            image_size: int = 128, max_steps: int | None = None) -> EpisodeResult:
+            image_size: int = 128, max_steps: int | None = None, inspect=None) -> EpisodeResult:
     """One closed-loop episode of `policy` from `spec`: until success, the benchmark's step limit, or
-    after `max_steps` steps when given."""
+    after `max_steps` steps when given. `inspect(env)`, when given, is called on the episode's last state."""
     env = make_env(spec.benchmark, spec.task, spec.setting, image_size)
     try:
         episode_start = time.perf_counter()
@@ -80,6 +80,8 @@ def rollout(policy: MiniVLA, spec: EpisodeSpec, goal_image: np.ndarray | None = 
             obs, _, terminated, truncated, info = env.step(action)
             length += 1
             done = terminated or truncated or length == max_steps
+        if inspect is not None:
+            inspect(env)
         return EpisodeResult(spec.key, spec.task, spec.setting, spec.seed, bool(info["success"]), length,
                              policy_seconds, goal_seconds, time.perf_counter() - episode_start)
     finally:

@@ -41,8 +41,10 @@ def test_rollout_is_reproducible_and_encodes_the_goal_once():
         hook.remove()
     assert 0 < first.length <= 24 and first.key == spec.key
     assert len(calls) == 1 + -(-first.length // policy.config.n_action_steps)
-    second = rollout(policy, spec, goal, max_steps=24)
+    seen = []
+    second = rollout(policy, spec, goal, max_steps=24, inspect=lambda env: seen.append(env.unwrapped.steps))
     assert (second.length, second.success) == (first.length, first.success)
+    assert seen == [second.length]   # inspect saw the episode's last state, once
 
 
 @pytest.mark.slow
