@@ -214,8 +214,15 @@ def pooled(paths: list[Path], names: list[str] | None = None) -> None:
         if "table" in run and not names:   # GIFT first: the row the others are compared with
             table = run["table"]["rows"]
             return {"gift": table["gift"], **table}
-        return {n: run[n.split("@")[0]]["success_shuffled_goal" if n.endswith("@shuffled") else "success"]
-                for n in names or ("gift", "baseline")}
+        table = run.get("table", {}).get("rows", {})
+
+        def row(n):   # a rung's record, else the same rollouts in the run's table
+            rung, shuffled = n.split("@")[0], n.endswith("@shuffled")
+            if rung in run and (not shuffled or "success_shuffled_goal" in run[rung]):
+                return run[rung]["success_shuffled_goal" if shuffled else "success"]
+            return table[n]
+
+        return {n: row(n) for n in names or ("gift", "baseline")}
 
     rows = [rows_of(r) for r in runs]
     names = [n for n in rows[0] if all(n in r for r in rows)]
