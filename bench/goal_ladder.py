@@ -43,6 +43,7 @@ import numpy as np
 import torch
 
 from gift_core import goal_info
+from gift_core.atomic import write_file
 from gift_core.config import TrainParams, VariantParams, load_params
 from gift_core.data.record import record_demos
 from gift_core.editor.sources import blur_noise
@@ -51,7 +52,6 @@ from gift_core.features import encode_episodes, episode_arrays
 from gift_core.policies import load_policy, make_policy
 from gift_core.sim.base import EpisodeSpec
 from gift_core.sim.registry import make_env
-from gift_core.atomic import write_file
 from gift_core.stats import Interval, difference_interval, ratio_interval, wilson
 from gift_core.train import TRAIN_LOG, FrameDataset, finetune, fit, pretrain
 
@@ -189,6 +189,7 @@ def anatomy(policy, family, episodes, goals: list | None) -> dict:
     counts = {name: sum(o == name for o in outcomes.values()) for name in OUTCOMES}
     return {"counts": counts, "by_seed": outcomes}
 
+
 def paired_outcomes(runs_by_policy: list[list[dict]]) -> np.ndarray:
     """(policies, runs, seeds) outcomes of `success` records, on the seeds every record ran; runs are the strata."""
     records = [r for runs in runs_by_policy for r in runs]
@@ -316,6 +317,7 @@ def main() -> None:
     tune_params = TrainParams(epochs=1, steps=args.steps, batch_size=32, lr=3e-4, checkpoint_every=100)
     evaluation = sets[args.split]
     goal_images = [e.goal_image for e in evaluation]
+    xy_of_seed = {e.seed: xy[args.split][i] for i, e in enumerate(evaluation)}   # the oracle's target, by seed
     shuffled_goals = [goal_images[p] for p in goal_info.shuffled_partners([e.task for e in evaluation])]
 
     def info(policy):
@@ -328,7 +330,7 @@ def main() -> None:
         print(name, json.dumps(result), f"[{time.perf_counter() - started:.0f} s]", flush=True)
         on_disk = json.loads(report_path.read_text()) if report_path.exists() else {}
         report.update({k: v for k, v in on_disk.items() if k not in report})
-        write_file(report_path, json.dumps({**on_disk, **report}, indent=1))
+        write_file(report_path, json.dumps(report, indent=1))
 
     def tuned(variant, name):   # a fine-tune of the base, reused when its run finished before
         if not trained(out / name):
@@ -361,11 +363,11 @@ def main() -> None:
             torch.manual_seed(args.tune_seed)
             policy = load_policy(out / f"base-e{args.epochs}")
             policy = policy.with_goal_injection() if use_goals else policy
-            trainable = trainable_of(policy)
-            lora = any("lora_" in n for n, _ in policy.named_parameters())
-            fit(policy, trainable, FrameDataset(sets[tune], features[tune], policy.config.chunk_size),
-                epochs=1, steps=args.steps, batch_size=32, lr=3e-4, out_dir=run_dir, use_goals=use_goals,
-                seed=args.tune_seed, checkpoint_every=100, finalize=(lambda p: p.merge_trunk_lora()) if lora else None)
+            fit(policy, trainable_of(policy), FrameDataset(sets[tune], features[tune], policy.config.chunk_size),
+                epochs=tune_params.epochs, steps=tune_params.steps, batch_size=tune_params.batch_size,
+                lr=tune_params.lr, out_dir=run_dir, use_goals=use_goals, seed=args.tune_seed,
+                checkpoint_every=tune_params.checkpoint_every,
+                finalize=lambda p: p.merge_trunk_lora())   # without LoRA: a no-op
         return load_policy(run_dir)
 
     def record_lever(name, policy, use_goals):
@@ -441,7 +443,6 @@ def main() -> None:
             pretrain(args.backbone, oracle_train, features["train"], train_params, out / f"oracle-e{args.epochs}",
                      progress=False)
         oracle = load_policy(out / f"oracle-e{args.epochs}")
-        xy_of_seed = {e.seed: xy[args.split][i] for i, e in enumerate(evaluation)}
         record("oracle", {"goal_information": {split: oracle_information(oracle, sets[split], features[split], xy[split])
                                                for split in ("held_out", "validation")},
                           "success": success(TargetInState(oracle, xy_of_seed), args.family, evaluation, None, args.trials_success)})
@@ -452,7 +453,6 @@ def main() -> None:
         if trained(scratch_dir):
             policies["scratch"] = (load_policy(scratch_dir), goal_images)
         if trained(out / f"oracle-e{args.epochs}"):
-            xy_of_seed = {e.seed: xy[args.split][i] for i, e in enumerate(evaluation)}
             policies["oracle"] = (TargetInState(load_policy(out / f"oracle-e{args.epochs}"), xy_of_seed), None)
         found = {name: anatomy(policy, args.family, evaluation, goals) for name, (policy, goals) in policies.items()}
         record("anatomy", found)
