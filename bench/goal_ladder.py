@@ -1,11 +1,13 @@
 # bench: diagnostic: reads a finished pipeline or trains for long, so `make bench` skips it; run it by hand
-"""The goal-reading diagnosis ladder (docs/goal-reading.md, issue #21) on one tabletop family.
+"""The goal-reading diagnosis ladder (docs/goal-reading.md, issue #21) on one task family: a tabletop family
+(place_at_goal, move_near, ...) or a Meta-World task (reach-v3, push-v3: the target is drawn every seed).
 
 Rungs, each on the same demos (train), held-out demos (goal information) and validation seeds (200000+:
 goal information on their expert episodes, and closed-loop success with their GT goal images):
-  probe     ridge regression of the target place (xy) from F_t, F_g and F_g - F_t (the policies' stride-16
+  probe     ridge regression of the target place (tabletop: xy; Meta-World: the task's goal xyz) from F_t, F_g
+            and F_g - F_t (the policies' stride-16
             map), fitted on the train episodes, R^2 on held-out + validation;
-  oracle    a base policy whose state holds the target xy (the ceiling of knowing the goal);
+  oracle    a base policy whose state holds the target (the ceiling of knowing the goal);
   scratch   a goal-conditioned policy (injector from the start), everything trained;
   base      the no-goal base policy (the pretrain stage's recipe);
   gift      GIFT as the paper specifies (Proj_g, injection, head trained) from base; and `baseline`, the
@@ -18,6 +20,7 @@ goal information on their expert episodes, and closed-loop success with their GT
   anatomy   where each episode's cube ends (single-episode rollouts on the --split seeds): placed (success), on
             the right pad but not placed, nearest the right pad but off it, nearest a wrong pad, or not moved;
             for GIFT with GT and with another episode's goal, its no-goal twin, the scratch rung and the oracle
+            (place_at_goal only)
   table     the paper's rows on one recipe, paired on the --split seeds: base, the no-goal fine-tune, GIFT with GT,
             degraded (blur_noise) and another episode's goals, and the ablation variants of params.yaml
             (no_contrast, film, cross_attn, no_language), each with GT goals; differences with paired intervals.
@@ -51,7 +54,7 @@ from gift_core.evaluate import rollout_episodes
 from gift_core.features import encode_episodes, episode_arrays
 from gift_core.policies import load_policy, make_policy
 from gift_core.sim.base import EpisodeSpec
-from gift_core.sim.registry import make_env
+from gift_core.sim.registry import get_benchmark, make_env
 from gift_core.stats import Interval, difference_interval, ratio_interval, wilson
 from gift_core.train import TRAIN_LOG, FrameDataset, finetune, fit, pretrain
 
@@ -74,17 +77,30 @@ def cached(path: Path, make):
     return value
 
 
-def targets(family: str, episodes) -> np.ndarray:
-    """Each episode's target place (xy), read from the scene of its seed (goal_positions)."""
-    from gift_core.sim.tabletop.tasks import goal_positions
+def benchmark_of(family: str) -> str:
+    """The benchmark that has task family `family` (tabletop or metaworld)."""
+    for name in ("tabletop", "metaworld"):
+        if family in get_benchmark(name).task_names():
+            return name
+    raise ValueError(f"unknown task family {family!r}: neither a tabletop family nor a Meta-World task")
 
-    env = make_env("tabletop", family, "visual_matching")
+
+def targets(family: str, episodes) -> np.ndarray:
+    """Each episode's target place, read from the scene of its seed: tabletop the xy of goal_positions,
+    Meta-World the task's goal position (xyz; the site reach-v3's hand or push-v3's puck must reach)."""
+    benchmark = benchmark_of(family)
+    env = make_env(benchmark, family, "visual_matching")
     try:
         out = []
         for e in episodes:
             env.reset(seed=e.seed)
-            (xy,) = goal_positions(env.unwrapped).values()
-            out.append(np.asarray(xy, np.float32))
+            if benchmark == "metaworld":
+                target = env.unwrapped._env._target_pos
+            else:
+                from gift_core.sim.tabletop.tasks import goal_positions
+
+                (target,) = goal_positions(env.unwrapped).values()
+            out.append(np.array(target, np.float32))
         return np.stack(out)
     finally:
         env.close()
@@ -145,7 +161,7 @@ def success(policy, family, episodes, goals: list | None, run: bool = True) -> d
     """Closed-loop success on the seeds of `episodes` (expert episodes), with `goals` (None: no goal)."""
     if not run:
         return {"successes": None, "trials": 0}
-    specs = [EpisodeSpec("tabletop", family, "visual_matching", e.seed) for e in episodes]
+    specs = [EpisodeSpec(benchmark_of(family), family, "visual_matching", e.seed) for e in episodes]
     goal_map = None if goals is None else {s.key: g for s, g in zip(specs, goals)}
     results, _ = rollout_episodes(policy, specs, goal_map, envs_per_worker=len(specs))
     wins = sum(r.success for r in results)
@@ -275,6 +291,8 @@ def main() -> None:
     out = args.out / f"{args.family}-{args.train}-{args.backbone}"
     out.mkdir(parents=True, exist_ok=True)
     rungs = args.rungs.split(",")
+    if "anatomy" in rungs and args.family != "place_at_goal":
+        parser.error("--rungs anatomy reads where place_at_goal's cube ended: it needs --family place_at_goal")
     sizes = {"train": args.train, "held_out": args.held_out, "validation": args.trials, args.split: args.trials}
     if args.tune_fresh and args.tune_train:
         parser.error("--tune-fresh and --tune-train are two choices of the fine-tune's demos: give one")
@@ -287,7 +305,7 @@ def main() -> None:
     stem = {name: f"{args.family}-{name}-{n}" + (f"-from{seeds[name]}" if name == "fresh" else "")
             for name, n in sizes.items()}
     sets = {name: cached(args.out / f"{stem[name]}.pkl",
-                         lambda name=name, n=n: list(record_demos("tabletop", [args.family], setting="visual_matching",
+                         lambda name=name, n=n: list(record_demos(benchmark_of(args.family), [args.family], setting="visual_matching",
                                                                   episodes_per_task=n, image_size=128,
                                                                   seed=seeds[name])))
             for name, n in sizes.items()}
