@@ -19,8 +19,10 @@ goal information on their expert episodes, and closed-loop success with their GT
             departure from the paper, which has one rate), against the same `baseline`;
   anatomy   where each episode's cube ends (single-episode rollouts on the --split seeds): placed (success), on
             the right pad but not placed, nearest the right pad but off it, nearest a wrong pad, or not moved;
-            for GIFT with GT and with another episode's goal, its no-goal twin, the scratch rung and the oracle
-            (place_at_goal only)
+            for GIFT with GT and with another episode's goal, its no-goal twin, the scratch rung and the oracle;
+            on a Meta-World task, where the moved point (reach-v3: the hand; push-v3: the puck) ends: its distance
+            to the episode's target, and whether it ended nearer the target of the goal image shown than the
+            other episode's (the shuffled partner's): 1/2 for a goal-blind policy
   table     the paper's rows on one recipe, paired on the --split seeds: base, the no-goal fine-tune, GIFT with GT,
             degraded (blur_noise) and another episode's goals, and the ablation variants of params.yaml
             (no_contrast, film, cross_attn, no_language), each with GT goals; differences with paired intervals.
@@ -206,6 +208,32 @@ def anatomy(policy, family, episodes, goals: list | None) -> dict:
     return {"counts": counts, "by_seed": outcomes}
 
 
+def moved_point(env) -> np.ndarray:
+    """What a Meta-World task moves to its target: reach-v3 the hand (its success test), else the object."""
+    u = env.unwrapped._env
+    return np.array(u.tcp_center if env.unwrapped.task == "reach-v3" else u._get_pos_objects()[:3])
+
+
+def reach_anatomy(policy, family, episodes, goals: list | None, shown: np.ndarray, other: np.ndarray) -> dict:
+    """Where each Meta-World episode's moved point ends (single-episode rollouts on the seeds of `episodes`):
+    its distance to the episode's own target, and whether it is nearer `shown[i]` (the target of the goal image
+    given) than `other[i]`."""
+    from gift_core.evaluate import rollout
+
+    by_seed = {}
+    for i, e in enumerate(episodes):
+        def inspect(env, i=i, seed=e.seed):
+            point = moved_point(env)
+            by_seed[str(seed)] = {"distance": float(np.linalg.norm(point - env.unwrapped._env._target_pos)),
+                                  "nearer_shown": bool(np.linalg.norm(point - shown[i])
+                                                       < np.linalg.norm(point - other[i]))}
+        rollout(policy, EpisodeSpec("metaworld", family, "visual_matching", e.seed),
+                None if goals is None else goals[i], inspect=inspect)
+    distances = [r["distance"] for r in by_seed.values()]
+    return {"median_distance": float(np.median(distances)),
+            "nearer_shown": float(np.mean([r["nearer_shown"] for r in by_seed.values()])), "by_seed": by_seed}
+
+
 def paired_outcomes(runs_by_policy: list[list[dict]]) -> np.ndarray:
     """(policies, runs, seeds) outcomes of `success` records, on the seeds every record ran; runs are the strata."""
     records = [r for runs in runs_by_policy for r in runs]
@@ -291,8 +319,9 @@ def main() -> None:
     out = args.out / f"{args.family}-{args.train}-{args.backbone}"
     out.mkdir(parents=True, exist_ok=True)
     rungs = args.rungs.split(",")
-    if "anatomy" in rungs and args.family != "place_at_goal":
-        parser.error("--rungs anatomy reads where place_at_goal's cube ended: it needs --family place_at_goal")
+    if "anatomy" in rungs and benchmark_of(args.family) == "tabletop" and args.family != "place_at_goal":
+        parser.error("--rungs anatomy reads where place_at_goal's cube or a Meta-World task's moved point ended: "
+                     "it needs --family place_at_goal or a Meta-World task")
     sizes = {"train": args.train, "held_out": args.held_out, "validation": args.trials, args.split: args.trials}
     if args.tune_fresh and args.tune_train:
         parser.error("--tune-fresh and --tune-train are two choices of the fine-tune's demos: give one")
@@ -472,11 +501,27 @@ def main() -> None:
             policies["scratch"] = (load_policy(scratch_dir), goal_images)
         if trained(out / f"oracle-e{args.epochs}"):
             policies["oracle"] = (TargetInState(load_policy(out / f"oracle-e{args.epochs}"), xy_of_seed), None)
-        found = {name: anatomy(policy, args.family, evaluation, goals) for name, (policy, goals) in policies.items()}
+        if benchmark_of(args.family) == "tabletop":
+            found = {name: anatomy(policy, args.family, evaluation, goals) for name, (policy, goals) in policies.items()}
+            record("anatomy", found)
+            print(f"{'':14s}" + "".join(f"{o:>24s}" for o in OUTCOMES))
+            for name, row in found.items():
+                print(f"{name:14s}" + "".join(f"{row['counts'][o]:24d}" for o in OUTCOMES), flush=True)
+            return
+        seed_suffix = f"-seed{args.tune_seed}" if args.tune_seed else ""
+        for name in (f"gift_lora{args.lora_rank}", f"baseline_lora{args.lora_rank}"):   # the LoRA lever at any budget
+            for run_dir in sorted(out.glob(f"{name}-e{args.epochs}-{demos}-*")):
+                steps = run_dir.name.removeprefix(f"{name}-e{args.epochs}-{demos}-").removesuffix(seed_suffix)
+                if steps.isdigit() and trained(run_dir):
+                    policies[f"{name}-{steps}"] = (load_policy(run_dir), goal_images if name.startswith("gift") else None)
+        own = xy[args.split]
+        partner = own[goal_info.shuffled_partners([e.task for e in evaluation])]
+        found = {name: reach_anatomy(policy, args.family, evaluation, goals, *((partner, own) if name.endswith(
+                 "@shuffled") else (own, partner))) for name, (policy, goals) in policies.items()}
         record("anatomy", found)
-        print(f"{'':14s}" + "".join(f"{o:>24s}" for o in OUTCOMES))
+        print(f"{'':20s} {'median distance to its target':>30s} {'nearer the shown goal':>22s}")
         for name, row in found.items():
-            print(f"{name:14s}" + "".join(f"{row['counts'][o]:24d}" for o in OUTCOMES), flush=True)
+            print(f"{name:20s} {100 * row['median_distance']:27.1f} cm {100 * row['nearer_shown']:21.0f}%", flush=True)
 
 
 if __name__ == "__main__":
