@@ -1,5 +1,6 @@
 """Meta-World adapter: contract, seeded determinism, look settings, experts through run_expert."""
 
+import mujoco
 import numpy as np
 import pytest
 from metaworld.env_dict import ALL_V3_ENVIRONMENTS
@@ -55,6 +56,23 @@ def test_same_seed_is_byte_identical_across_fresh_envs():
     obs_c, raw_c = reset_frame("pick-place-v3", seed=4)
     assert not np.allclose(raw_a[4:7], raw_c[4:7]) and not np.allclose(raw_a[-3:], raw_c[-3:])
     assert obs_a["image"].tobytes() != obs_c["image"].tobytes()
+
+
+@pytest.mark.parametrize("task", ["reach-v3", "push-v3"])
+def test_the_first_frame_shows_the_goal_site_at_the_episodes_target(task):
+    """Meta-World's reset moves the goal site in the model but not in the data: rendered as it was, the first
+    frame showed the site where an earlier draw put it, so the target could not be read from it."""
+    env = make_env("metaworld", task)
+    try:
+        for seed in (3, 4):
+            obs, _ = env.reset(seed=seed)
+            u = env.unwrapped._env
+            site = mujoco.mj_name2id(u.model, mujoco.mjtObj.mjOBJ_SITE, "goal")
+            np.testing.assert_allclose(u.data.site_xpos[site], u._target_pos, atol=1e-6)
+            mujoco.mj_forward(u.model, u.data)     # every derived quantity current: the same frame
+            assert env.unwrapped.observation()["image"].tobytes() == obs["image"].tobytes()
+    finally:
+        env.close()
 
 
 def test_reset_after_steps_replays_the_episode():

@@ -1,6 +1,8 @@
 """The simulators give the bytes they gave before the speed-ups of issue #24: expert episodes from a fixed seed
 (frames, states, per-step success, privileged state) against fingerprints captured from main at 1b37721
-(tests/sim_reference.py)."""
+(tests/sim_reference.py). Meta-World's frame digests were regenerated once, on purpose, when its first frame
+was fixed to show the goal site at the episode's target (session 13); its states, rewards, privileged state and
+success digests did not change."""
 
 import json
 

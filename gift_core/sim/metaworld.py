@@ -164,6 +164,9 @@ class MetaWorldEnv(gym.Env):
         if seed is not None:
             self._env.seed(seed)
         self.raw_obs, _ = self._env.reset()
+        # Meta-World's reset moves the goal site in the model only: update the positions the renderer reads,
+        # or the first frame shows the site where an earlier draw put it (positions only: the physics is unchanged)
+        mujoco.mj_kinematics(self._env.model, self._env.data)
         self._set_look(self.np_random if self.setting == "variant_aggregation" else None)
         self._steps = 0
         return self.observation(), self._info(False)
