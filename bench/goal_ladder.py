@@ -90,19 +90,17 @@ def benchmark_of(family: str) -> str:
 def targets(family: str, episodes) -> np.ndarray:
     """Each episode's target place, read from the scene of its seed: tabletop the xy of goal_positions,
     Meta-World the task's goal position (xyz; the site reach-v3's hand or push-v3's puck must reach)."""
+    from gift_core.sim.tabletop.tasks import goal_positions
+
     benchmark = benchmark_of(family)
+    target_of = ((lambda u: u._env._target_pos) if benchmark == "metaworld"
+                 else (lambda u: next(iter(goal_positions(u).values()))))
     env = make_env(benchmark, family, "visual_matching")
     try:
         out = []
         for e in episodes:
             env.reset(seed=e.seed)
-            if benchmark == "metaworld":
-                target = env.unwrapped._env._target_pos
-            else:
-                from gift_core.sim.tabletop.tasks import goal_positions
-
-                (target,) = goal_positions(env.unwrapped).values()
-            out.append(np.array(target, np.float32))
+            out.append(np.array(target_of(env.unwrapped), np.float32))
         return np.stack(out)
     finally:
         env.close()
@@ -214,7 +212,7 @@ def moved_point(env) -> np.ndarray:
     return np.array(u.tcp_center if env.unwrapped.task == "reach-v3" else u._get_pos_objects()[:3])
 
 
-def reach_anatomy(policy, family, episodes, goals: list | None, shown: np.ndarray, other: np.ndarray) -> dict:
+def metaworld_anatomy(policy, family, episodes, goals: list | None, shown: np.ndarray, other: np.ndarray) -> dict:
     """Where each Meta-World episode's moved point ends (single-episode rollouts on the seeds of `episodes`):
     its distance to the episode's own target, and whether it is nearer `shown[i]` (the target of the goal image
     given) than `other[i]`."""
@@ -319,7 +317,8 @@ def main() -> None:
     out = args.out / f"{args.family}-{args.train}-{args.backbone}"
     out.mkdir(parents=True, exist_ok=True)
     rungs = args.rungs.split(",")
-    if "anatomy" in rungs and benchmark_of(args.family) == "tabletop" and args.family != "place_at_goal":
+    benchmark = benchmark_of(args.family)
+    if "anatomy" in rungs and benchmark == "tabletop" and args.family != "place_at_goal":
         parser.error("--rungs anatomy reads where place_at_goal's cube or a Meta-World task's moved point ended: "
                      "it needs --family place_at_goal or a Meta-World task")
     sizes = {"train": args.train, "held_out": args.held_out, "validation": args.trials, args.split: args.trials}
@@ -334,7 +333,7 @@ def main() -> None:
     stem = {name: f"{args.family}-{name}-{n}" + (f"-from{seeds[name]}" if name == "fresh" else "")
             for name, n in sizes.items()}
     sets = {name: cached(args.out / f"{stem[name]}.pkl",
-                         lambda name=name, n=n: list(record_demos(benchmark_of(args.family), [args.family], setting="visual_matching",
+                         lambda name=name, n=n: list(record_demos(benchmark, [args.family], setting="visual_matching",
                                                                   episodes_per_task=n, image_size=128,
                                                                   seed=seeds[name])))
             for name, n in sizes.items()}
@@ -501,7 +500,7 @@ def main() -> None:
             policies["scratch"] = (load_policy(scratch_dir), goal_images)
         if trained(out / f"oracle-e{args.epochs}"):
             policies["oracle"] = (TargetInState(load_policy(out / f"oracle-e{args.epochs}"), xy_of_seed), None)
-        if benchmark_of(args.family) == "tabletop":
+        if benchmark == "tabletop":
             found = {name: anatomy(policy, args.family, evaluation, goals) for name, (policy, goals) in policies.items()}
             record("anatomy", found)
             print(f"{'':14s}" + "".join(f"{o:>24s}" for o in OUTCOMES))
@@ -516,7 +515,7 @@ def main() -> None:
                     policies[f"{name}-{steps}"] = (load_policy(run_dir), goal_images if name.startswith("gift") else None)
         own = xy[args.split]
         partner = own[goal_info.shuffled_partners([e.task for e in evaluation])]
-        found = {name: reach_anatomy(policy, args.family, evaluation, goals, *((partner, own) if name.endswith(
+        found = {name: metaworld_anatomy(policy, args.family, evaluation, goals, *((partner, own) if name.endswith(
                  "@shuffled") else (own, partner))) for name, (policy, goals) in policies.items()}
         record("anatomy", found)
         print(f"{'':20s} {'median distance to its target':>30s} {'nearer the shown goal':>22s}")
