@@ -87,13 +87,12 @@ def benchmark_of(family: str) -> str:
     raise ValueError(f"unknown task family {family!r}: neither a tabletop family nor a Meta-World task")
 
 
-def targets(family: str, episodes) -> np.ndarray:
+def targets(benchmark: str, family: str, episodes) -> np.ndarray:
     """Each episode's target place, read from the scene of its seed: tabletop the xy of goal_positions,
     Meta-World the task's goal position (xyz; the site reach-v3's hand or push-v3's puck must reach)."""
     from gift_core.sim.tabletop.tasks import goal_positions
 
-    benchmark = benchmark_of(family)
-    target_of = ((lambda u: u._env._target_pos) if benchmark == "metaworld"
+    target_of = ((lambda u: u._env._target_pos) if benchmark.startswith("metaworld")
                  else (lambda u: next(iter(goal_positions(u).values()))))
     env = make_env(benchmark, family, "visual_matching")
     try:
@@ -157,11 +156,11 @@ def oracle_information(policy, episodes, features, xy) -> dict:
     return {"true": float(sums["true"].sum()), "shuffled_over_true": dataclasses.asdict(interval)}
 
 
-def success(policy, family, episodes, goals: list | None, run: bool = True) -> dict:
+def success(policy, benchmark: str, family: str, episodes, goals: list | None, run: bool = True) -> dict:
     """Closed-loop success on the seeds of `episodes` (expert episodes), with `goals` (None: no goal)."""
     if not run:
         return {"successes": None, "trials": 0}
-    specs = [EpisodeSpec(benchmark_of(family), family, "visual_matching", e.seed) for e in episodes]
+    specs = [EpisodeSpec(benchmark, family, "visual_matching", e.seed) for e in episodes]
     goal_map = None if goals is None else {s.key: g for s, g in zip(specs, goals)}
     results, _ = rollout_episodes(policy, specs, goal_map, envs_per_worker=len(specs))
     wins = sum(r.success for r in results)
@@ -193,13 +192,13 @@ def cube_outcome(env, seed: int) -> str:
     return OUTCOMES[1] if distance[nearest] < scene.MARKER_RADIUS else OUTCOMES[2]
 
 
-def anatomy(policy, family, episodes, goals: list | None) -> dict:
+def anatomy(policy, benchmark: str, family: str, episodes, goals: list | None) -> dict:
     """cube_outcome of single-episode rollouts on the seeds of `episodes`, with `goals` (None: no goal)."""
     from gift_core.evaluate import rollout
 
     outcomes = {}
     for i, e in enumerate(episodes):
-        spec = EpisodeSpec("tabletop", family, "visual_matching", e.seed)
+        spec = EpisodeSpec(benchmark, family, "visual_matching", e.seed)
         rollout(policy, spec, None if goals is None else goals[i],
                 inspect=lambda env, seed=e.seed: outcomes.__setitem__(str(seed), cube_outcome(env, seed)))
     counts = {name: sum(o == name for o in outcomes.values()) for name in OUTCOMES}
@@ -212,7 +211,8 @@ def moved_point(env) -> np.ndarray:
     return np.array(u.tcp_center if env.unwrapped.task == "reach-v3" else u._get_pos_objects()[:3])
 
 
-def metaworld_anatomy(policy, family, episodes, goals: list | None, shown: np.ndarray, other: np.ndarray) -> dict:
+def metaworld_anatomy(policy, benchmark: str, family: str, episodes, goals: list | None, shown: np.ndarray,
+                      other: np.ndarray) -> dict:
     """Where each Meta-World episode's moved point ends (single-episode rollouts on the seeds of `episodes`):
     its distance to the episode's own target, and whether it is nearer `shown[i]` (the target of the goal image
     given) than `other[i]`."""
@@ -225,7 +225,7 @@ def metaworld_anatomy(policy, family, episodes, goals: list | None, shown: np.nd
             by_seed[str(seed)] = {"distance": float(np.linalg.norm(point - env.unwrapped._env._target_pos)),
                                   "nearer_shown": bool(np.linalg.norm(point - shown[i])
                                                        < np.linalg.norm(point - other[i]))}
-        rollout(policy, EpisodeSpec("metaworld", family, "visual_matching", e.seed),
+        rollout(policy, EpisodeSpec(benchmark, family, "visual_matching", e.seed),
                 None if goals is None else goals[i], inspect=inspect)
     distances = [r["distance"] for r in by_seed.values()]
     return {"median_distance": float(np.median(distances)),
@@ -281,6 +281,8 @@ def pooled(paths: list[Path], names: list[str] | None = None) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--family", default="place_at_goal")
+    parser.add_argument("--benchmark", help="the benchmark of --family (default: the tabletop or metaworld, whichever "
+                        "has it); e.g. metaworld_goal_hidden, Meta-World with the goal site hidden")
     parser.add_argument("--backbone", default="mini-cogact")
     parser.add_argument("--train", type=int, default=60)
     parser.add_argument("--tune-train", type=int, default=0, help="fine-tune demos (default: --train); seeds 0.., "
@@ -314,10 +316,11 @@ def main() -> None:
     params = load_params()
     seeds = {**SEEDS, "validation": params.evaluate.validation_seed_offset, "test": params.evaluate.seed_offset}
     tune_n = args.tune_train or args.train
-    out = args.out / f"{args.family}-{args.train}-{args.backbone}"
+    benchmark = args.benchmark or benchmark_of(args.family)
+    label = args.family if benchmark in ("tabletop", "metaworld") else f"{benchmark}-{args.family}"   # names the caches
+    out = args.out / f"{label}-{args.train}-{args.backbone}"
     out.mkdir(parents=True, exist_ok=True)
     rungs = args.rungs.split(",")
-    benchmark = benchmark_of(args.family)
     if "anatomy" in rungs and benchmark == "tabletop" and args.family != "place_at_goal":
         parser.error("--rungs anatomy reads where place_at_goal's cube or a Meta-World task's moved point ended: "
                      "it needs --family place_at_goal or a Meta-World task")
@@ -330,7 +333,7 @@ def main() -> None:
     elif tune_n != args.train:
         sizes["tune"] = tune_n
         seeds["tune"] = seeds["train"]
-    stem = {name: f"{args.family}-{name}-{n}" + (f"-from{seeds[name]}" if name == "fresh" else "")
+    stem = {name: f"{label}-{name}-{n}" + (f"-from{seeds[name]}" if name == "fresh" else "")
             for name, n in sizes.items()}
     sets = {name: cached(args.out / f"{stem[name]}.pkl",
                          lambda name=name, n=n: list(record_demos(benchmark, [args.family], setting="visual_matching",
@@ -339,7 +342,7 @@ def main() -> None:
             for name, n in sizes.items()}
     features = {name: cached(args.out / f"{stem[name]}.features.pkl", lambda name=name: encode_episodes(sets[name]))
                 for name in sizes}
-    xy = {name: targets(args.family, episodes) for name, episodes in sets.items()}
+    xy = {name: targets(benchmark, args.family, episodes) for name, episodes in sets.items()}
     started = time.perf_counter()
     demos = f"fresh{args.tune_fresh}" if args.tune_fresh else f"{tune_n}demos"
     tag = f"e{args.epochs}-{demos}-{args.steps}" + (f"-seed{args.tune_seed}" if args.tune_seed else "")
@@ -391,12 +394,12 @@ def main() -> None:
             pretrain(args.backbone, sets["train"], features["train"], train_params, out / f"base-e{args.epochs}", progress=False)
         base = load_policy(out / f"base-e{args.epochs}")
         if "base" in rungs and args.trials_success:
-            record("base", {"success": success(base, args.family, evaluation, None, args.trials_success)})
+            record("base", {"success": success(base, benchmark, args.family, evaluation, None, args.trials_success)})
     if "gift" in rungs:
         gift = tuned(GIFT, f"gift-{tag}")
         record("gift", {"goal_information": info(gift),
-                        "success": success(gift, args.family, evaluation, goal_images, args.trials_success),
-                        "success_shuffled_goal": success(gift, args.family, evaluation, shuffled_goals, args.trials_success)})
+                        "success": success(gift, benchmark, args.family, evaluation, goal_images, args.trials_success),
+                        "success_shuffled_goal": success(gift, benchmark, args.family, evaluation, shuffled_goals, args.trials_success)})
     if "baseline" in rungs:
         record("baseline", {"success": success(tuned(BASELINE, f"baseline-{tag}"), args.family,
                                                evaluation, None, args.trials_success)})
@@ -418,9 +421,9 @@ def main() -> None:
 
     def record_lever(name, policy, use_goals):
         record(name, {**({"goal_information": info(policy)} if use_goals else {}),
-                      "success": success(policy, args.family, evaluation, goal_images if use_goals else None,
+                      "success": success(policy, benchmark, args.family, evaluation, goal_images if use_goals else None,
                                          args.trials_success),
-                      **({"success_shuffled_goal": success(policy, args.family, evaluation, shuffled_goals,
+                      **({"success_shuffled_goal": success(policy, benchmark, args.family, evaluation, shuffled_goals,
                                                            args.trials_success)} if use_goals else {})})
 
     if "gift_all" in rungs:   # lever: what trains (everything, as a full fine-tune), and its no-goal twin
@@ -460,20 +463,20 @@ def main() -> None:
                 out_dir=scratch_dir, use_goals=True, seed=args.tune_seed, checkpoint_every=100)
         policy = load_policy(scratch_dir)
         record("scratch", {"goal_information": info(policy),
-                           "success": success(policy, args.family, evaluation, goal_images, args.trials_success),
-                           "success_shuffled_goal": success(policy, args.family, evaluation, shuffled_goals,
+                           "success": success(policy, benchmark, args.family, evaluation, goal_images, args.trials_success),
+                           "success_shuffled_goal": success(policy, benchmark, args.family, evaluation, shuffled_goals,
                                                             args.trials_success)})
     if "table" in rungs:
         variants = params.variants
-        rows = {"base": success(base, args.family, evaluation, None),
-                "baseline": success(tuned(BASELINE, f"baseline-{tag}"), args.family, evaluation, None)}
+        rows = {"base": success(base, benchmark, args.family, evaluation, None),
+                "baseline": success(tuned(BASELINE, f"baseline-{tag}"), benchmark, args.family, evaluation, None)}
         gift = tuned(GIFT, f"gift-{tag}")
-        rows["gift"] = success(gift, args.family, evaluation, goal_images)
-        rows["gift@degraded"] = success(gift, args.family, evaluation,
+        rows["gift"] = success(gift, benchmark, args.family, evaluation, goal_images)
+        rows["gift@degraded"] = success(gift, benchmark, args.family, evaluation,
                                         [blur_noise(g, e.seed) for g, e in zip(goal_images, evaluation)])
-        rows["gift@shuffled"] = success(gift, args.family, evaluation, shuffled_goals)
+        rows["gift@shuffled"] = success(gift, benchmark, args.family, evaluation, shuffled_goals)
         for name in ABLATIONS:
-            rows[name] = success(tuned(variants[name], f"{name}-{tag}"), args.family, evaluation, goal_images)
+            rows[name] = success(tuned(variants[name], f"{name}-{tag}"), benchmark, args.family, evaluation, goal_images)
         pairs = [("gift", "baseline"), ("gift", "base"), ("gift", "gift@degraded"), ("gift", "gift@shuffled"),
                  *(("gift", name) for name in ABLATIONS), *((name, "baseline") for name in ABLATIONS)]
         record("table", {"split": args.split, "rows": rows,
@@ -491,7 +494,7 @@ def main() -> None:
         oracle = load_policy(out / f"oracle-e{args.epochs}")
         record("oracle", {"goal_information": {split: oracle_information(oracle, sets[split], features[split], xy[split])
                                                for split in ("held_out", "validation")},
-                          "success": success(TargetInState(oracle, xy_of_seed), args.family, evaluation, None, args.trials_success)})
+                          "success": success(TargetInState(oracle, xy_of_seed), benchmark, args.family, evaluation, None, args.trials_success)})
     if "anatomy" in rungs:    # where the cube ends, for the policies this recipe trained (and scratch, oracle)
         gift = tuned(GIFT, f"gift-{tag}")
         policies = {"gift": (gift, goal_images), "gift@shuffled": (gift, shuffled_goals),
@@ -501,7 +504,7 @@ def main() -> None:
         if trained(out / f"oracle-e{args.epochs}"):
             policies["oracle"] = (TargetInState(load_policy(out / f"oracle-e{args.epochs}"), xy_of_seed), None)
         if benchmark == "tabletop":
-            found = {name: anatomy(policy, args.family, evaluation, goals) for name, (policy, goals) in policies.items()}
+            found = {name: anatomy(policy, benchmark, args.family, evaluation, goals) for name, (policy, goals) in policies.items()}
             record("anatomy", found)
             print(f"{'':14s}" + "".join(f"{o:>24s}" for o in OUTCOMES))
             for name, row in found.items():
@@ -515,7 +518,7 @@ def main() -> None:
                     policies[f"{name}-{steps}"] = (load_policy(run_dir), goal_images if name.startswith("gift") else None)
         own = xy[args.split]
         partner = own[goal_info.shuffled_partners([e.task for e in evaluation])]
-        found = {name: metaworld_anatomy(policy, args.family, evaluation, goals, *((partner, own) if name.endswith(
+        found = {name: metaworld_anatomy(policy, benchmark, args.family, evaluation, goals, *((partner, own) if name.endswith(
                  "@shuffled") else (own, partner))) for name, (policy, goals) in policies.items()}
         record("anatomy", found)
         print(f"{'':20s} {'median distance to its target':>30s} {'nearer the shown goal':>22s}")

@@ -34,14 +34,15 @@ def test_family_names_its_benchmark():
         goal_ladder.benchmark_of("no-such-task")
 
 
-@pytest.mark.parametrize("task", ["reach-v3", "push-v3"])
-def test_the_expert_ends_at_the_target_the_ladder_reads(task):
-    episodes = [run_expert(EpisodeSpec("metaworld", task, "visual_matching", seed)) for seed in (11, 12)]
-    own = goal_ladder.targets(task, episodes)
+@pytest.mark.parametrize("benchmark, task", [("metaworld", "reach-v3"), ("metaworld", "push-v3"),
+                                             ("metaworld_goal_hidden", "reach-v3")])
+def test_the_expert_ends_at_the_target_the_ladder_reads(benchmark, task):
+    episodes = [run_expert(EpisodeSpec(benchmark, task, "visual_matching", seed)) for seed in (11, 12)]
+    own = goal_ladder.targets(benchmark, task, episodes)
     assert own.shape == (2, 3) and not np.allclose(own[0], own[1])   # a new target every seed
-    found = goal_ladder.metaworld_anatomy(Replay(episodes[0]), task, episodes[:1], None, own[:1], own[1:])
+    found = goal_ladder.metaworld_anatomy(Replay(episodes[0]), benchmark, task, episodes[:1], None, own[:1], own[1:])
     (record,) = found["by_seed"].values()
     assert record["distance"] <= 0.05                                # Meta-World's success radius
     assert record["nearer_shown"] and found["nearer_shown"] == 1.0
-    swapped = goal_ladder.metaworld_anatomy(Replay(episodes[0]), task, episodes[:1], None, own[1:], own[:1])
+    swapped = goal_ladder.metaworld_anatomy(Replay(episodes[0]), benchmark, task, episodes[:1], None, own[1:], own[:1])
     assert swapped["nearer_shown"] == 0.0                            # nearer its own target than the other

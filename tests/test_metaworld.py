@@ -75,6 +75,38 @@ def test_the_first_frame_shows_the_goal_site_at_the_episodes_target(task):
         env.close()
 
 
+def frame_after_moving_the_goal_site(env, offset) -> np.ndarray:
+    """The current frame with the goal site drawn `offset` away from the target (physics untouched)."""
+    u = env.unwrapped._env
+    u.model.site("goal").pos = u._target_pos + np.asarray(offset)
+    mujoco.mj_kinematics(u.model, u.data)
+    return env.unwrapped.observation()["image"]
+
+
+@pytest.mark.parametrize("task", ["reach-v3", "push-v3"])
+def test_metaworld_goal_hidden_shows_no_trace_of_the_target_site(task):
+    """metaworld_goal_hidden: moving the goal site changes no pixel (it changes Meta-World's frame), and the
+    experts' episodes keep every state, action and success of Meta-World's."""
+    hidden, shown = make_env("metaworld_goal_hidden", task), make_env("metaworld", task)   # shown built after
+    try:
+        assert get_benchmark("metaworld_goal_hidden").name == "metaworld_goal_hidden"
+        for env in (hidden, shown):
+            env.reset(seed=5)
+        first = [env.unwrapped.observation()["image"] for env in (hidden, shown)]
+        assert first[0].tobytes() != first[1].tobytes()
+        moved = [frame_after_moving_the_goal_site(env, (0.1, -0.05, 0.05)) for env in (hidden, shown)]
+        assert moved[0].tobytes() == first[0].tobytes()
+        assert moved[1].tobytes() != first[1].tobytes()
+    finally:
+        hidden.close(), shown.close()
+    runs = [run_expert(EpisodeSpec(benchmark, task, "visual_matching", seed=5))
+            for benchmark in ("metaworld_goal_hidden", "metaworld")]
+    assert runs[0].success and runs[1].success
+    for field in ("states", "actions"):
+        assert getattr(runs[0], field).tobytes() == getattr(runs[1], field).tobytes()
+    assert runs[0].goal_image.tobytes() != runs[0].first_image.tobytes()   # the goal frame still shows the arm move
+
+
 def test_reset_after_steps_replays_the_episode():
     env = MetaWorldEnv("push-v3")
     try:

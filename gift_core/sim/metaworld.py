@@ -12,6 +12,12 @@ goal positions, `_last_rand_vec`), so the same seed gives byte-identical frames 
 Settings: `visual_matching` is Meta-World's one look. `variant_aggregation` keeps the physics and
 perturbs the look per episode, drawn from the reset seed: light intensities and material colours.
 
+Goal site: Meta-World draws each task's target as a small coloured site (reach-v3 red, push-v3 green), so the
+first frame already shows where the target is. `goal_site="hidden"` (the registry's `metaworld_goal_hidden`)
+makes that site transparent, and the physics, states, rewards and experts stay Meta-World's own. The target is
+then named only by the goal image (the arm or the puck at it): a goal-specified variant, a departure from
+Meta-World's look that serves as the positive control of goal conditioning (docs/goal-reading.md).
+
 Actions: ours are 7-D (dx, dy, dz, droll, dpitch, dyaw, gripper); Meta-World takes (dx, dy, dz,
 gripper effort) with the same sign (+1 closes). The rotation dims are ignored.
 """
@@ -53,6 +59,8 @@ CAMERA_POS = (0.75, 0.075, 0.7)      # lerobot's closer placement of corner2
 WRIST_CAMERA = "gripperPOV"
 STATE_DIM = 8                        # hand xyz, gripper opening, zero padding
 MAX_EPISODE_STEPS = 150              # the experts need at most 92 (seeds 100000+, 4 tasks)
+GOAL_SITE = "goal"                   # the site Meta-World draws at a task's target
+GOAL_SITE_LOOKS = ("shown", "hidden")
 
 _COMPILED: dict[tuple, mujoco.MjModel] = {}   # (XML path, width, height) -> the model as compiled, never stepped
 
@@ -97,11 +105,13 @@ class MetaWorldEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"]}
 
     def __init__(self, task: str, setting: str = "visual_matching", image_size: int = 128,
-                 wrist_camera: bool = False, max_episode_steps: int = MAX_EPISODE_STEPS):
+                 wrist_camera: bool = False, max_episode_steps: int = MAX_EPISODE_STEPS, goal_site: str = "shown"):
         if task not in TASKS:
             raise ValueError(f"unknown Meta-World task {task!r}; valid: {list(TASKS)}")
         if setting not in SETTINGS:
             raise ValueError(f"unknown setting {setting!r}; valid settings: {list(SETTINGS)}")
+        if goal_site not in GOAL_SITE_LOOKS:
+            raise ValueError(f"goal_site {goal_site!r}: valid {list(GOAL_SITE_LOOKS)}")
         self.task, self.setting, self.wrist_camera = task, setting, wrist_camera
         self.instruction = TASKS[task][0]
         self.max_episode_steps = max_episode_steps
@@ -119,6 +129,8 @@ class MetaWorldEnv(gym.Env):
         model = self._env.model
         model.cam_pos[model.camera(CAMERA).id] = CAMERA_POS
         model.vis.quality.offsamples = 0
+        if goal_site == "hidden" and GOAL_SITE in {model.site(i).name for i in range(model.nsite)}:
+            model.site_rgba[model.site(GOAL_SITE).id, 3] = 0.0   # transparent: MuJoCo skips it when rendering
         self._base_look = (model.light_diffuse.copy(), model.vis.headlight.ambient.copy(), model.mat_rgba.copy())
 
         self.image_size = image_size
@@ -185,18 +197,24 @@ class MetaWorldEnv(gym.Env):
 
 
 class MetaWorldBenchmark:
-    """The registry's `metaworld` entry: ten tasks with lerobot's instructions and Meta-World's experts."""
+    """The registry's `metaworld` entry: ten tasks with lerobot's instructions and Meta-World's experts;
+    `metaworld_goal_hidden` is the same with each task's goal site hidden."""
 
-    name = "metaworld"
     state_dim = STATE_DIM
     max_episode_steps = MAX_EPISODE_STEPS
+
+    def __init__(self, goal_site: str = "shown"):
+        if goal_site not in GOAL_SITE_LOOKS:
+            raise ValueError(f"goal_site {goal_site!r}: valid {list(GOAL_SITE_LOOKS)}")
+        self.goal_site = goal_site
+        self.name = "metaworld" if goal_site == "shown" else f"metaworld_goal_{goal_site}"
 
     def task_names(self) -> list[str]:
         return list(TASKS)
 
     def make_env(self, task: str, setting: str = "visual_matching", image_size: int = 128,
                  wrist_camera: bool = False) -> MetaWorldEnv:
-        return MetaWorldEnv(task, setting, image_size, wrist_camera, self.max_episode_steps)
+        return MetaWorldEnv(task, setting, image_size, wrist_camera, self.max_episode_steps, self.goal_site)
 
     def expert(self, env: gym.Env) -> ExpertPolicy:
         """Meta-World's scripted policy for the task, reading the env's full 39-D observation."""

@@ -11,6 +11,8 @@ LIBERO = "gift_core.sim.libero:LiberoBenchmark"
 BENCHMARKS: dict[str, tuple[str, dict]] = {
     "tabletop": ("gift_core.sim.tabletop:TabletopBenchmark", {}),
     "metaworld": ("gift_core.sim.metaworld:MetaWorldBenchmark", {}),
+    # the same tasks with the goal site hidden: only the goal image names the target (a positive control)
+    "metaworld_goal_hidden": ("gift_core.sim.metaworld:MetaWorldBenchmark", {"goal_site": "hidden"}),
     "libero": (LIBERO, {"name": "libero"}),   # LiberoBenchmark's default suite (libero_goal)
     # the suites of gift_core.sim.libero.SUITES, named here without importing it (a test keeps them equal)
     **{suite: (LIBERO, {"suite": suite}) for suite in ("libero_spatial", "libero_object", "libero_goal", "libero_10")},
