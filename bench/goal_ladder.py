@@ -168,6 +168,15 @@ def success(policy, benchmark: str, family: str, episodes, goals: list | None, r
             "by_seed": {str(r.seed): bool(r.success) for r in results}}
 
 
+def merged_rung(new: dict, earlier: dict | None) -> dict:
+    """A rung's record re-run: `new`, with the success records of `earlier` where `new` rolled nothing out
+    (--no-success), so that a goal-information re-run does not erase the rollouts recorded before."""
+    if not isinstance(earlier, dict) or not isinstance(new, dict):
+        return new
+    return {k: earlier[k] if isinstance(v, dict) and v.get("trials") == 0 and isinstance(earlier.get(k), dict)
+            else v for k, v in new.items()}
+
+
 OUTCOMES = ("placed", "on the pad, not placed", "right pad, off it", "wrong pad", "not moved")
 
 
@@ -250,8 +259,12 @@ def paired_difference(a: dict, b: dict) -> dict:
 def pooled(paths: list[Path], names: list[str] | None = None) -> None:
     """The first of `names` (default: GIFT, against the no-goal fine-tune; a table's rows) minus each other over
     several training runs (ladder JSONs of one recipe and split): every run a stratum of the paired bootstrap,
-    so the estimate is the mean over runs. A name with @shuffled is that rung with another episode's goal."""
+    so the estimate is the mean over runs. A name with @shuffled is that rung with another episode's goal.
+    The runs are taken in the order of their --tune-seed, then path: the bootstrap's draws follow the strata's
+    order, so the interval does not depend on the order the files are given in."""
     runs = [json.loads(p.read_text()) for p in paths]
+    runs = [run for _, _, run in sorted(((int(r.get("args", {}).get("tune_seed", 0)), str(p), r)
+                                          for p, r in zip(paths, runs)), key=lambda t: t[:2])]
 
     def rows_of(run):
         if "table" in run and not names:   # GIFT first: the row the others are compared with
@@ -375,7 +388,7 @@ def main() -> None:
                 for split in ("held_out", "validation")}
 
     def record(name, result):   # into the recipe's JSON, beside the rungs other runs of it recorded (re-read:
-        report[name] = result       # two ladders of one recipe may run at once)
+        report[name] = merged_rung(result, report.get(name))   # two ladders of one recipe may run at once)
         print(name, json.dumps(result), f"[{time.perf_counter() - started:.0f} s]", flush=True)
         on_disk = json.loads(report_path.read_text()) if report_path.exists() else {}
         report.update({k: v for k, v in on_disk.items() if k not in report})
