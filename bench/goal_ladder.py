@@ -75,7 +75,7 @@ def cached(path: Path, make):
     if path.exists():
         return pickle.loads(path.read_bytes())
     value = make()
-    path.write_bytes(pickle.dumps(value))
+    write_file(path, pickle.dumps(value))   # atomic: a ladder of another backbone may read it meanwhile
     return value
 
 
@@ -414,7 +414,7 @@ def main() -> None:
                         "success": success(gift, benchmark, args.family, evaluation, goal_images, args.trials_success),
                         "success_shuffled_goal": success(gift, benchmark, args.family, evaluation, shuffled_goals, args.trials_success)})
     if "baseline" in rungs:
-        record("baseline", {"success": success(tuned(BASELINE, f"baseline-{tag}"), args.family,
+        record("baseline", {"success": success(tuned(BASELINE, f"baseline-{tag}"), benchmark, args.family,
                                                evaluation, None, args.trials_success)})
         if "gift" in report and args.trials_success:
             record("gift_minus_baseline", paired_difference(report["gift"]["success"], report["baseline"]["success"]))

@@ -86,3 +86,22 @@ def test_a_goal_information_rerun_keeps_the_success_recorded_before():
     assert goal_ladder.merged_rung(rerun, None) == rerun                  # nothing earlier: the rerun as it is
     fresh = {"goal_information": {}, "success": success_record([0, 0, 0])}
     assert goal_ladder.merged_rung(fresh, earlier)["success"] == fresh["success"]   # a new rollout replaces it
+
+
+@pytest.mark.slow
+def test_the_ladder_runs_its_rungs_end_to_end_on_the_hidden_goal_benchmark(tmp_path, monkeypatch):
+    """main() on a tiny recipe: demos, probe, base, GIFT and its no-goal twin, each with its success record."""
+    monkeypatch.setattr(sys, "argv", [
+        "goal_ladder.py", "--benchmark", "metaworld_goal_hidden", "--family", "reach-v3", "--train", "3",
+        "--held-out", "2", "--trials", "2", "--epochs", "1", "--steps", "2", "--rungs", "probe,base,gift,baseline",
+        "--out", str(tmp_path)])
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])   # params.yaml's seed offsets
+    goal_ladder.main()
+    (report_path,) = (tmp_path / "metaworld_goal_hidden-reach-v3-3-mini-cogact").glob("ladder-*.json")
+    report = json.loads(report_path.read_text())
+    assert set(report["probe_r2"]) == {"F_t", "F_g", "F_g - F_t"}
+    for rung in ("base", "gift", "baseline"):
+        assert report[rung]["success"]["trials"] == 2
+        assert set(report[rung]["success"]["by_seed"]) == {"200000", "200001"}
+    assert report["gift"]["success_shuffled_goal"]["trials"] == 2
+    assert (tmp_path / "metaworld_goal_hidden-reach-v3-train-3.pkl").exists()
