@@ -34,6 +34,9 @@ def test_bad_task_setting_and_action_raise():
         MetaWorldEnv("fly-v3")
     with pytest.raises(ValueError, match="unknown setting 'sunny'"):
         MetaWorldEnv("reach-v3", setting="sunny")
+    for make in (lambda: MetaWorldEnv("reach-v3", goal_site="faint"), lambda: MetaWorldBenchmark("faint")):
+        with pytest.raises(ValueError, match=r"goal_site 'faint': valid \['shown', 'hidden'\]"):
+            make()
     env = MetaWorldEnv("reach-v3")
     try:
         env.reset(seed=0)

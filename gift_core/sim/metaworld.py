@@ -94,6 +94,12 @@ def _task_class(task: str) -> type:
                                          "__module__": base.__module__, "__qualname__": base.__qualname__})
 
 
+def check_goal_site(goal_site: str) -> str:
+    if goal_site not in GOAL_SITE_LOOKS:
+        raise ValueError(f"goal_site {goal_site!r}: valid {list(GOAL_SITE_LOOKS)}")
+    return goal_site
+
+
 def _fast_look(renderer: mujoco.Renderer) -> None:
     renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
     renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False   # no visible change, faster
@@ -110,8 +116,7 @@ class MetaWorldEnv(gym.Env):
             raise ValueError(f"unknown Meta-World task {task!r}; valid: {list(TASKS)}")
         if setting not in SETTINGS:
             raise ValueError(f"unknown setting {setting!r}; valid settings: {list(SETTINGS)}")
-        if goal_site not in GOAL_SITE_LOOKS:
-            raise ValueError(f"goal_site {goal_site!r}: valid {list(GOAL_SITE_LOOKS)}")
+        check_goal_site(goal_site)
         self.task, self.setting, self.wrist_camera = task, setting, wrist_camera
         self.instruction = TASKS[task][0]
         self.max_episode_steps = max_episode_steps
@@ -204,9 +209,7 @@ class MetaWorldBenchmark:
     max_episode_steps = MAX_EPISODE_STEPS
 
     def __init__(self, goal_site: str = "shown"):
-        if goal_site not in GOAL_SITE_LOOKS:
-            raise ValueError(f"goal_site {goal_site!r}: valid {list(GOAL_SITE_LOOKS)}")
-        self.goal_site = goal_site
+        self.goal_site = check_goal_site(goal_site)
         self.name = "metaworld" if goal_site == "shown" else f"metaworld_goal_{goal_site}"
 
     def task_names(self) -> list[str]:
