@@ -90,11 +90,12 @@ def benchmark_of(family: str) -> str:
 def targets(benchmark: str, family: str, episodes) -> np.ndarray:
     """Each episode's target place, read from the scene of its seed: tabletop the xy of goal_positions,
     Meta-World the task's goal position (xyz; the site reach-v3's hand or push-v3's puck must reach)."""
+    from gift_core.sim.metaworld import MetaWorldEnv
     from gift_core.sim.tabletop.tasks import goal_positions
 
-    target_of = ((lambda u: u._env._target_pos) if benchmark.startswith("metaworld")
-                 else (lambda u: next(iter(goal_positions(u).values()))))
     env = make_env(benchmark, family, "visual_matching")
+    target_of = ((lambda u: u._env._target_pos) if isinstance(env.unwrapped, MetaWorldEnv)
+                 else (lambda u: next(iter(goal_positions(u).values()))))
     try:
         out = []
         for e in episodes:

@@ -134,8 +134,9 @@ class MetaWorldEnv(gym.Env):
         model = self._env.model
         model.cam_pos[model.camera(CAMERA).id] = CAMERA_POS
         model.vis.quality.offsamples = 0
-        if goal_site == "hidden" and GOAL_SITE in {model.site(i).name for i in range(model.nsite)}:
-            model.site_rgba[model.site(GOAL_SITE).id, 3] = 0.0   # transparent: MuJoCo skips it when rendering
+        goal_site_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, GOAL_SITE)   # -1: the task has none
+        if goal_site == "hidden" and goal_site_id >= 0:
+            model.site_rgba[goal_site_id, 3] = 0.0   # transparent: MuJoCo skips it when rendering
         self._base_look = (model.light_diffuse.copy(), model.vis.headlight.ambient.copy(), model.mat_rgba.copy())
 
         self.image_size = image_size
