@@ -22,13 +22,11 @@ if Version(lerobot.__version__) < Version("0.6"):
 import torch  # noqa: E402
 from safetensors.torch import load_file, save_file  # noqa: E402
 
-from gift_core.data.dataset import write_dataset  # noqa: E402
-from gift_core.data.record import record_demos  # noqa: E402
-from gift_core.evaluate import rollout  # noqa: E402
 from gift_core.policies import load_policy  # noqa: E402
 from gift_core.policies.lerobot_family import LeRobotVLA, build_base, convert_to_gift  # noqa: E402
-from gift_core.sim.base import EpisodeSpec  # noqa: E402
-from lerobot_helpers import IMAGE_SIZE, actions, tabletop_scene, trained_looking, training_batch  # noqa: E402
+from lerobot_helpers import (actions, check_round_trip, check_tabletop_rollouts,  # noqa: E402
+                             check_training_goal_and_checkpointing, check_zeroconv_start, tabletop_scene,
+                             trained_looking, training_batch, vision_calls, write_pick_dataset)
 
 torch.set_num_threads(1)
 REPO = Path(__file__).resolve().parent.parent
@@ -39,11 +37,7 @@ pi05_only = pytest.mark.parametrize("family", ["pi05"], scope="module")
 
 @pytest.fixture(scope="module")
 def dataset_root(tmp_path_factory):
-    root = tmp_path_factory.mktemp("lerobot-pi") / "tabletop"
-    episodes = list(record_demos("tabletop", ["pick"], setting="visual_matching", episodes_per_task=2,
-                                 image_size=IMAGE_SIZE, seed=0))
-    write_dataset(episodes, root, repo_id="gift/tabletop", image_size=IMAGE_SIZE, state_dim=episodes[0].states.shape[1])
-    return root
+    return write_pick_dataset(tmp_path_factory.mktemp("lerobot-pi") / "tabletop")
 
 
 @pytest.fixture(scope="module", params=["pi05", "pi0"])
@@ -106,50 +100,23 @@ def test_the_tiny_build_is_pinned_to_its_lerobot(monkeypatch):
 
 
 def test_gift_acts_bit_identically_to_its_base_with_zeroconv_at_zero(base_dir, gift_dir, scene):
-    obs, instruction, goal = scene
-    base = actions(LeRobotVLA.from_pretrained(base_dir), obs, instruction)
-    assert np.array_equal(base, actions(LeRobotVLA.from_pretrained(gift_dir), obs, instruction, goal))
-    lora = convert_to_gift(base_dir, lora_rank=4)      # LoRA's B starts at zero too
-    assert np.array_equal(base, actions(lora, obs, instruction, goal))
-    moved = trained_looking(LeRobotVLA.from_pretrained(gift_dir))
-    assert not np.array_equal(base, actions(moved, obs, instruction, goal))
+    check_zeroconv_start(base_dir, gift_dir, scene)
 
 
 @pi05_only
 def test_goal_image_is_encoded_once_per_episode(gift_dir, base_dir, scene, family):
-    obs, instruction, goal = scene
-    calls = {}
-    for name, directory, goal in (("base", base_dir, None), ("gift", gift_dir, goal)):
-        policy = LeRobotVLA.from_pretrained(directory)
-        counter = []
-        policy.module.model.get_submodule(PALIGEMMA.removeprefix("model.") + ".vision_tower").register_forward_hook(
-            lambda *args: counter.append(1))
-        actions(policy, obs, instruction, goal, steps=12)   # 3 chunks of 4 executed steps
-        calls[name] = len(counter)
-    assert calls == {"base": 3, "gift": 3 + 1}
+    def vision(module):
+        return module.model.get_submodule(PALIGEMMA.removeprefix("model.") + ".vision_tower")
 
+    obs, instruction, goal = scene   # 3 chunks of 4 executed steps, and the goal once
+    assert vision_calls(base_dir, vision, obs, instruction, None) == 3
+    assert vision_calls(gift_dir, vision, obs, instruction, goal) == 3 + 1
 
 
 def test_training_goal_is_the_episodes_last_frame_and_survives_checkpointing(gift_dir, dataset_root):
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    policy = trained_looking(LeRobotVLA.from_pretrained(gift_dir)).train()
-    batch = training_batch(policy, dataset_root)
-    frames = LeRobotDataset("gift/tabletop", root=dataset_root)
-    last = frames.meta.episodes[0]["dataset_to_index"] - 1
-    assert torch.equal(batch["observation.image"][0, 1], frames[last]["observation.image"])
-    assert torch.equal(batch["observation.image"][1, 0], frames[1]["observation.image"])
+    # lerobot's own gradient checkpointing: embed_image re-runs in backward
+    batch = check_training_goal_and_checkpointing(gift_dir, dataset_root, lambda m: m.model.gradient_checkpointing_enable())
     assert batch["observation.state"].ndim == 2          # the GIFT frame step: frame t of the state
-
-    def zero_conv_grad():
-        policy.module.zero_grad()
-        policy.compute_loss(batch, torch.Generator().manual_seed(0)).backward()
-        return policy.module.model.gift.zero_conv.weight.grad.clone()
-
-    plain = zero_conv_grad()
-    policy.module.model.gradient_checkpointing_enable()    # lerobot's own: embed_image re-runs in backward
-    assert plain.abs().sum() > 0
-    assert torch.allclose(zero_conv_grad(), plain)   # the re-run in backward carried the goal tag
 
 
 @pi05_only
@@ -262,13 +229,7 @@ def test_finetune_lerobot_takes_the_lora_of_its_backbone(base_dir, dataset_root,
 
 
 def test_save_load_round_trip_and_loud_failures(base_dir, gift_dir, scene, tmp_path):
-    obs, instruction, goal = scene
-    policy = trained_looking(LeRobotVLA.from_pretrained(gift_dir))
-    saved = policy.save_pretrained(tmp_path / "saved")
-    loaded = LeRobotVLA.from_pretrained(saved)
-    for (name, a), (_, b) in zip(policy.module.state_dict().items(), loaded.module.state_dict().items()):
-        assert torch.equal(a, b), name
-    assert np.array_equal(actions(policy, obs, instruction, goal), actions(loaded, obs, instruction, goal))
+    saved = check_round_trip(gift_dir, scene, tmp_path / "saved")
 
     projector = f"{PALIGEMMA}.multi_modal_projector.linear.weight"
     for directory in (saved, LeRobotVLA.from_pretrained(base_dir).save_pretrained(tmp_path / "base")):
@@ -284,10 +245,7 @@ def test_save_load_round_trip_and_loud_failures(base_dir, gift_dir, scene, tmp_p
 
 @pi05_only
 def test_gift_and_base_rollouts_in_the_tabletop(base_dir, gift_dir, scene, family):
-    spec = EpisodeSpec("tabletop", "pick", "visual_matching", 7)
-    for directory, goal in ((base_dir, None), (gift_dir, scene[2])):
-        result = rollout(load_policy(directory), spec, goal, image_size=IMAGE_SIZE, max_steps=8)
-        assert result.length == 8 and result.policy_seconds > 0
+    check_tabletop_rollouts(base_dir, gift_dir, scene[2])
 
 
 @pi05_only

@@ -16,14 +16,12 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch.utils.checkpoint import checkpoint
 
-from gift_core.data.dataset import write_dataset
-from gift_core.data.record import record_demos
-from gift_core.evaluate import rollout
 from gift_core.policies import load_policy
 from gift_core.policies.contract import PolicyContract
 from gift_core.policies.lerobot_family import LeRobotVLA, build_base, convert_to_gift
-from gift_core.sim.base import EpisodeSpec
-from lerobot_helpers import IMAGE_SIZE, actions, tabletop_scene, trained_looking, training_batch
+from lerobot_helpers import (actions, check_round_trip, check_tabletop_rollouts,
+                             check_training_goal_and_checkpointing, check_zeroconv_start, tabletop_scene,
+                             trained_looking, training_batch, vision_calls, write_pick_dataset)
 
 torch.set_num_threads(1)
 REPO = Path(__file__).resolve().parent.parent
@@ -31,11 +29,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 @pytest.fixture(scope="module")
 def dataset_root(tmp_path_factory):
-    root = tmp_path_factory.mktemp("lerobot") / "tabletop"
-    episodes = list(record_demos("tabletop", ["pick"], setting="visual_matching", episodes_per_task=2,
-                                 image_size=IMAGE_SIZE, seed=0))
-    write_dataset(episodes, root, repo_id="gift/tabletop", image_size=IMAGE_SIZE, state_dim=episodes[0].states.shape[1])
-    return root
+    return write_pick_dataset(tmp_path_factory.mktemp("lerobot") / "tabletop")
 
 
 @pytest.fixture(scope="module")
@@ -68,49 +62,23 @@ def test_the_families_implement_the_contract(base_dir, gift_dir):
 
 
 def test_gift_acts_bit_identically_to_its_base_with_zeroconv_at_zero(base_dir, gift_dir, scene):
-    obs, instruction, goal = scene
-    base = actions(LeRobotVLA.from_pretrained(base_dir), obs, instruction)
-    assert np.array_equal(base, actions(LeRobotVLA.from_pretrained(gift_dir), obs, instruction, goal))
-    lora = convert_to_gift(base_dir, lora_rank=4)      # LoRA's B starts at zero too
-    assert np.array_equal(base, actions(lora, obs, instruction, goal))
-    moved = trained_looking(LeRobotVLA.from_pretrained(gift_dir))
-    assert not np.array_equal(base, actions(moved, obs, instruction, goal))
+    check_zeroconv_start(base_dir, gift_dir, scene)
 
 
 def test_goal_image_is_encoded_once_per_episode(gift_dir, base_dir, scene):
-    obs, instruction, goal = scene
-    calls = {}
-    for name, directory, goal in (("base", base_dir, None), ("gift", gift_dir, goal)):
-        policy = LeRobotVLA.from_pretrained(directory)
-        vision = policy.module.model.vlm_with_expert.get_vlm_model().vision_model
-        counter = []
-        vision.register_forward_hook(lambda *args: counter.append(1))
-        actions(policy, obs, instruction, goal, steps=12)   # 3 chunks of 4 executed steps
-        calls[name] = len(counter)
-    assert calls == {"base": 3, "gift": 3 + 1}
+    def vision(module):
+        return module.model.vlm_with_expert.get_vlm_model().vision_model
 
+    obs, instruction, goal = scene   # 3 chunks of 4 executed steps, and the goal once
+    assert vision_calls(base_dir, vision, obs, instruction, None) == 3
+    assert vision_calls(gift_dir, vision, obs, instruction, goal) == 3 + 1
 
 
 def test_training_goal_is_the_episodes_last_frame_and_survives_checkpointing(gift_dir, dataset_root):
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    def checkpointing(module):
+        module.model.embed_prefix = functools.partial(checkpoint, module.model.embed_prefix, use_reentrant=False)
 
-    policy = trained_looking(LeRobotVLA.from_pretrained(gift_dir)).train()
-    batch = training_batch(policy, dataset_root)
-    frames = LeRobotDataset("gift/tabletop", root=dataset_root)
-    last = frames.meta.episodes[0]["dataset_to_index"] - 1
-    assert torch.equal(batch["observation.image"][0, 1], frames[last]["observation.image"])
-    assert torch.equal(batch["observation.image"][1, 0], frames[1]["observation.image"])
-
-    def zero_conv_grad():
-        policy.module.zero_grad()
-        policy.compute_loss(batch, torch.Generator().manual_seed(0)).backward()
-        return policy.module.model.gift.zero_conv.weight.grad.clone()
-
-    plain = zero_conv_grad()
-    model = policy.module.model
-    model.embed_prefix = functools.partial(checkpoint, model.embed_prefix, use_reentrant=False)
-    assert plain.abs().sum() > 0
-    assert torch.allclose(zero_conv_grad(), plain)   # the re-run in backward carried the goal tag
+    check_training_goal_and_checkpointing(gift_dir, dataset_root, checkpointing)
 
 
 def test_a_training_batch_without_the_frame_axis_raises(gift_dir, dataset_root, scene):
@@ -187,13 +155,7 @@ def test_exactly_the_gift_parameters_are_trainable(base_dir, lora_rank):
 
 
 def test_save_load_round_trip_and_loud_failures(gift_dir, scene, tmp_path):
-    obs, instruction, goal = scene
-    policy = trained_looking(LeRobotVLA.from_pretrained(gift_dir))
-    saved = policy.save_pretrained(tmp_path / "saved")
-    loaded = LeRobotVLA.from_pretrained(saved)
-    for (name, a), (_, b) in zip(policy.module.state_dict().items(), loaded.module.state_dict().items()):
-        assert torch.equal(a, b), name
-    assert np.array_equal(actions(policy, obs, instruction, goal), actions(loaded, obs, instruction, goal))
+    saved = check_round_trip(gift_dir, scene, tmp_path / "saved")
 
     weights = load_file(saved / "model.safetensors")
     for broken, message in ((lambda w: w.pop("model.gift.zero_conv.bias"), "Missing key"),
@@ -206,10 +168,7 @@ def test_save_load_round_trip_and_loud_failures(gift_dir, scene, tmp_path):
 
 
 def test_gift_and_base_rollouts_in_the_tabletop(base_dir, gift_dir, scene):
-    spec = EpisodeSpec("tabletop", "pick", "visual_matching", 7)
-    for directory, goal in ((base_dir, None), (gift_dir, scene[2])):
-        result = rollout(load_policy(directory), spec, goal, image_size=IMAGE_SIZE, max_steps=8)
-        assert result.length == 8 and result.policy_seconds > 0
+    check_tabletop_rollouts(base_dir, gift_dir, scene[2])
 
 
 @pytest.mark.slow
