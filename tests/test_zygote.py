@@ -135,7 +135,7 @@ def probe(params, **options):   # a stage with a worker process, that runs until
 def alive(pid: int) -> bool:
     try:
         return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
-    except FileNotFoundError:
+    except (FileNotFoundError, ProcessLookupError):   # gone before the open, or reaped between open and read
         return False
 
 
