@@ -4,7 +4,6 @@ The base is lerobot's own class on a tiny SmolVLM folder written by code; the de
 project's make_dataset code (record_demos + write_dataset)."""
 
 import functools
-import json
 import os
 import subprocess
 import sys
