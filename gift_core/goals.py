@@ -31,7 +31,7 @@ from gift_core.sim.rollout import first_observations
 if TYPE_CHECKING:
     from gift_core.editor.sources import GoalSource
 
-KEY_VERSION = 2
+KEY_VERSION = 3   # 3: noise seeds no longer hash the source's identity (item_seed)
 
 
 @dataclass(frozen=True)
@@ -39,7 +39,7 @@ class GoalRequest:
     spec: EpisodeSpec
     observation: np.ndarray            # uint8 (H, W, 3): the episode's first observation
     instruction: str
-    seed: int                          # this item's own seed (derived from the run seed and the cache key)
+    seed: int                          # this item's own noise seed (item_seed)
     gt_goal: np.ndarray | None = None  # known GT goal (held-out triples); else the expert is rolled out
 
 
@@ -55,9 +55,10 @@ def cache_key(observation: np.ndarray, instruction: str, source: str, seed: int,
     return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()
 
 
-def item_seed(key: str) -> int:
-    """Per-goal noise seed, a function of the key (which already hashes the run seed)."""
-    return int(key[:8], 16)
+def item_seed(observation: np.ndarray, instruction: str, source: str, seed: int) -> int:
+    """Per-goal noise seed: the cache key's fields less the source's identity, so a code or model change
+    regenerates a goal with the same noise draw and commits compare models, not draws."""
+    return int(cache_key(observation, instruction, source, seed, {})[:8], 16)
 
 
 class GoalCache:
@@ -139,7 +140,8 @@ def generate_goals(episodes: list[tuple], source: "GoalSource", seed: int, cache
         if key in cache:
             bar.update()
         else:
-            misses.append(GoalRequest(spec, observation, instruction, item_seed(key),
+            noise_seed = item_seed(observation, instruction, source.name, seed)
+            misses.append(GoalRequest(spec, observation, instruction, noise_seed,
                                       None if gt_goals is None else gt_goals[i]))
     singles, latency = [], None
     for request in misses[:2]:

@@ -287,16 +287,15 @@ def save_goal_grid(observations: np.ndarray, goals: np.ndarray, gt_goals: np.nda
 
 
 def source_goals(triples, source, seed: int, benchmark: str, setting: str = "visual_matching") -> np.ndarray:
-    """One goal per triple from a built GoalSource, seeded as the goals stage seeds it (by cache key)."""
-    from gift_core.goals import GoalRequest, cache_key, item_seed
+    """One goal per triple from a built GoalSource, seeded as the goals stage seeds it (item_seed)."""
+    from gift_core.goals import GoalRequest, item_seed
     from gift_core.sim.base import EpisodeSpec
 
-    identity, requests = source.identity(), []
+    requests = []
     for i in range(len(triples)):
-        key = cache_key(triples.first[i], triples.instructions[i], source.name, seed, identity)
         spec = EpisodeSpec(benchmark, triples.tasks[i], setting, triples.seeds[i])
-        requests.append(GoalRequest(spec, triples.first[i], triples.instructions[i], item_seed(key),
-                                    triples.last[i]))
+        noise_seed = item_seed(triples.first[i], triples.instructions[i], source.name, seed)
+        requests.append(GoalRequest(spec, triples.first[i], triples.instructions[i], noise_seed, triples.last[i]))
     goals = []
     for start in range(0, len(requests), source.batch_size):
         goals += source.generate(requests[start : start + source.batch_size])

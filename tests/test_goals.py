@@ -15,8 +15,8 @@ import pytest
 from gift_core.editor.io import code_digest
 from gift_core.editor.pipeline import LORA_WEIGHT_NAME
 from gift_core.editor.sources import SourceContext, blur_noise, build_source, editor_identity, model_id
-from gift_core.goals import (GoalCache, GoalRequest, cache_key, episode_requests, generate_goals, load_goals,
-                             save_goal_index, seconds_per_goal)
+from gift_core.goals import (GoalCache, GoalRequest, cache_key, episode_requests, generate_goals, item_seed,
+                             load_goals, save_goal_index, seconds_per_goal)
 from gift_core.sim.base import EpisodeSpec
 from gift_core.sim.rollout import expert_goal_images, run_expert
 from editor_helpers import scene, tiny_params, write_many
@@ -64,7 +64,8 @@ def test_second_run_generates_nothing(tmp_path):
     goals = load_goals(tmp_path / "index" / "degraded-42.json", tmp_path)
     assert list(goals) == [s.key for s, _, _ in episodes]
     first_key = index[episodes[0][0].key]
-    np.testing.assert_array_equal(goals[episodes[0][0].key], blur_noise(gt[0], int(first_key[:8], 16)))
+    noise_seed = item_seed(episodes[0][1], episodes[0][2], "degraded", 42)
+    np.testing.assert_array_equal(goals[episodes[0][0].key], blur_noise(gt[0], noise_seed))
     meta = GoalCache(tmp_path).meta(first_key)
     assert meta["source"] == "degraded" and meta["seed"] == 42 and meta["spec"] == episodes[0][0].key
     assert not list(tmp_path.rglob("*.tmp"))
@@ -325,3 +326,32 @@ def test_filter_candidates_are_validated():
         GoalFilterParams(candidates=1)
     with pytest.raises(ValueError, match="candidate"):
         GoalFilterParams(candidate=4)
+
+
+class _CodeChanged:
+    """A built source whose identity carries another code digest, as after an unrelated edit under gift_core/sim."""
+
+    def __init__(self, source):
+        self.source, self.name, self.batch_size = source, source.name, source.batch_size
+
+    def identity(self) -> dict:
+        return {**self.source.identity(), "code": "sha256:another-commit"}
+
+    def generate(self, requests):
+        return self.source.generate(requests)
+
+
+def test_a_code_change_regenerates_a_goal_with_the_same_noise_draw(tmp_path):
+    """The code digest keys the cache but not the noise: a change elsewhere in gift_core/sim must not re-draw
+    the degraded (or editor) goals, or comparisons across commits mix code changes with noise draws."""
+    source = build_source("degraded", SourceContext(editor=tiny_params()))
+    episodes, gt = _episodes(4), [scene(60, 90, "red") for _ in range(4)]
+    before, _ = generate_goals(episodes, source, 42, tmp_path / "a", progress=False, gt_goals=gt)
+    after, stats = generate_goals(episodes, _CodeChanged(source), 42, tmp_path / "b", progress=False, gt_goals=gt)
+    assert stats["generated"] == 4 and set(before.values()).isdisjoint(after.values())   # new keys: regenerated
+    for spec_key in before:
+        np.testing.assert_array_equal(GoalCache(tmp_path / "a").get(before[spec_key]),
+                                      GoalCache(tmp_path / "b").get(after[spec_key]))
+    other_seed, _ = generate_goals(episodes, source, 7, tmp_path / "c", progress=False, gt_goals=gt)
+    assert not np.array_equal(GoalCache(tmp_path / "a").get(before[episodes[0][0].key]),
+                              GoalCache(tmp_path / "c").get(other_seed[episodes[0][0].key]))
