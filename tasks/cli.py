@@ -108,7 +108,7 @@ def run_stage(
     setting: Optional[str] = typer.Option(None),
     source: Optional[str] = typer.Option(None),
     seed: Optional[int] = typer.Option(None),
-    seeds: Optional[str] = typer.Option(None, help="evaluate: `evaluation` (default) or `validation` seeds; "
+    seeds: Optional[str] = typer.Option(None, help="evaluate, goals: `evaluation` (default) or `validation` seeds; "
                                         "goal_info: `held_out` (default) or `validation`"),
     params_file: Optional[str] = typer.Option(None, "--params", help="params.yaml to load (default: ./params.yaml)"),
     profile: Optional[str] = typer.Option(None, help="overlay profiles/<name>.yaml (default: $GIFT_PROFILE)"),

@@ -78,7 +78,12 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
                    log_params={"trials_per_task": params.evaluate.trials_per_task}):
         goals = None
         if uses_goal:
-            goals = load_goals(paths.goal_index_path(source, seed), paths.goal_cache_dir() / f"{source}-{seed}")
+            index = paths.goal_index_path(source, seed, seeds)
+            if not index.exists():
+                command = f"gift run-stage goals --source {source} --seed {seed}" + (
+                    "" if seeds == "evaluation" else f" --seeds {seeds}")
+                raise FileNotFoundError(f"no goals for the {seeds} seeds ({index}): run `{command}` first")
+            goals = load_goals(index, paths.goal_set_cache(source, seed, seeds))
             goals = {s.key: goals[s.key] for s in specs}
         started = time.perf_counter()
         summary = run_rollouts(params, str(paths.policy_dir(benchmark, backbone, variant)), specs, goals)

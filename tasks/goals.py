@@ -57,15 +57,16 @@ def goal_scorer(params: Params) -> dict:
         return metrics
 
 
-def evaluation_specs(params: Params, source: str, seed: int) -> list:
+def evaluation_specs(params: Params, source: str, seed: int, seeds: str = "evaluation") -> list:
     """The episodes whose goals an evaluate stage will read: every benchmark and setting for the main
-    results' goals, the ablation benchmark and setting alone for the ablations' other sources and seeds."""
+    results' goals, the ablation benchmark and setting alone for the ablations' other sources and seeds.
+    `seeds`: the evaluation (test) range, or the validation range recipes are chosen on."""
     main = source in (params.evaluate.goal_source, *params.evaluate.extra_goal_sources) and seed == params.goals.seed
     benchmarks = params.evaluate.benchmarks if main else [params.ablations.benchmark]
     return [spec for benchmark in benchmarks
             for spec in eval_specs(benchmark, params.benchmarks[benchmark].task_families,
                                    params.settings_of(benchmark) if main else [params.ablations.setting],
-                                   params.evaluate.trials_per_task, params.evaluate.seed_offset)]
+                                   params.evaluate.trials_per_task, params.seed_offset_of(seeds))]
 
 
 @task(name="goal-shard", task_run_name="goals {source_name} shard {shard_index}", retries=1, cache_policy=NO_CACHE)
@@ -91,26 +92,28 @@ def run_goal_shards(params: Params, source: str, seed: int, episodes: list, cach
 
 
 @task(name="goals")
-def goals(params: Params, source: str, seed: int) -> dict:
+def goals(params: Params, source: str, seed: int, seeds: str = "evaluation") -> dict:
+    """`seeds`: `evaluation` (the DVC stage) or `validation` (by hand, before `evaluate --seeds validation`;
+    its own index, cache folder and metrics/goals_validation/, so DVC's outputs stay as they are)."""
     if source not in params.goals.sources:
         raise ValueError(f"goal source {source!r} is not in goals.sources {params.goals.sources}")
-    name = f"{source}-{seed}"
-    cache_dir = str(paths.goal_cache_dir() / name)
+    name = paths.goal_set(source, seed, seeds)
+    cache_dir = str(paths.goal_set_cache(source, seed, seeds))
     # Shards run in this process's threads: torch and MuJoCo release the GIL (expert rollouts for the gt
     # goals ran 1.5x faster in two threads than in one, measured on this 2-core machine).
     workers = params.evaluate.workers
     with stage_run(params, "goals", f"goals-{name}", tags={"goal_source": source, "goal_seed": str(seed)}):
-        episodes = episode_requests(evaluation_specs(params, source, seed), params.dataset.image_size)
+        episodes = episode_requests(evaluation_specs(params, source, seed, seeds), params.dataset.image_size)
         started = time.perf_counter()
         parts = run_goal_shards(params, source, seed, episodes, cache_dir)
         seconds = time.perf_counter() - started
         index = {k: v for part_index, _ in parts for k, v in part_index.items()}
-        save_goal_index(index, paths.goal_index_path(source, seed))
+        save_goal_index(index, paths.goal_index_path(source, seed, seeds))
         generated = sum(stats["generated"] for _, stats in parts)
         # goal_source / goal_seed: the run's params (write_metrics logs the rest as metrics)
         metrics = {"goal_source": source, "goal_seed": seed, "episodes": len(index), "shards": len(parts),
                    "generated": generated,
                    "hits": sum(stats["hits"] for _, stats in parts), "seconds": seconds,
                    "seconds_per_goal": seconds_per_goal(index.values(), cache_dir)}  # batch-1, from the sidecars
-        write_metrics(paths.metrics_path("goals", name), metrics)
+        write_metrics(paths.metrics_path("goals" if seeds == "evaluation" else f"goals_{seeds}", name), metrics)
         return metrics

@@ -38,7 +38,7 @@ def videos(params: Params) -> dict:
         specs = eval_specs(benchmark, params.benchmarks[benchmark].task_families, [setting],
                            params.videos.episodes_per_task, params.evaluate.seed_offset)
         sources = [main, *(compared_sources(params) if params.videos.goal_source_tasks else [])]
-        goals = {s: load_goals(paths.goal_index_path(s, seed), paths.goal_cache_dir() / f"{s}-{seed}") for s in sources}
+        goals = {s: load_goals(paths.goal_index_path(s, seed), paths.goal_set_cache(s, seed)) for s in sources}
         size, outcomes = params.dataset.image_size, {}
 
         def write(name: str, recordings: dict[str, video.Recording]) -> None:

@@ -186,3 +186,31 @@ def test_flow_runs_without_a_server(smoke):
     code = "from flows.pipelines import gift_seeds; r = gift_seeds(); print('STAGES', [x['stage'] for x in r])"
     result = _run([sys.executable, "-c", code], smoke["repo"], smoke["env"], timeout=600)
     assert "STAGES" in result.stdout and "'report'" in result.stdout, result.stdout
+
+
+def test_a_goal_policy_is_evaluated_on_the_validation_seeds(smoke, tmp_path):
+    """Recipes are chosen on the validation seeds: `run-stage goals --seeds validation` caches their goals, and
+    `run-stage evaluate --seeds validation` of a GIFT policy reads them (it failed with a KeyError before: the
+    goal index held the evaluation seeds only); without them it names the command to run."""
+    from smoke_repo import copy_finished_repo
+
+    repo = tmp_path / "repo"
+    copy_finished_repo(smoke["repo"], repo)
+    env = {**smoke["env"], "PYTHONPATH": str(repo), "PREFECT_HOME": str(repo / ".prefect")}
+    stage = [sys.executable, "-m", "tasks.cli", "run-stage"]
+    evaluate = stage + ["evaluate", "--backbone", "mini-cogact", "--variant", "gift", "--benchmark", "tabletop",
+                        "--source", "gt", "--seed", "42", "--seeds", "validation"]
+    missing = subprocess.run(evaluate, cwd=repo, env=env, capture_output=True, text=True)
+    assert missing.returncode != 0
+    assert "run-stage goals --source gt --seed 42 --seeds validation" in missing.stderr, missing.stderr[-2000:]
+    _run(stage + ["goals", "--source", "gt", "--seed", "42", "--seeds", "validation"], repo, env)
+    index = json.loads((repo / "goals" / "index" / "gt-42-validation.json").read_text())
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    validation = params["evaluate"]["validation_seed_offset"]
+    assert {int(key.rsplit("/", 1)[1]) for key in index} == set(range(validation, validation + 2))
+    _run(evaluate, repo, env)
+    [metrics] = (repo / "metrics" / "evaluate_validation").glob("*.json")
+    episodes = json.loads(metrics.read_text())["episodes"]
+    tasks = params["benchmarks"]["tabletop"]["task_families"]
+    assert sorted((e["task"], e["seed"]) for e in episodes) == sorted(
+        (t, s) for t in tasks for s in range(validation, validation + params["evaluate"]["trials_per_task"]))
