@@ -28,7 +28,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 SETTING_NAMES = {"visual_matching": "Visual Matching", "variant_aggregation": "Variant Aggregation"}
 INJECTION_ROWS = [("base", "Base"), ("no_contrast", "GIFT w/o semantic contrast"), ("film", "GIFT w/ FiLM"),
                   ("cross_attn", "GIFT w/ cross-attention"), ("gift", "GIFT")]
-MODALITY_ROWS = [("base", "V + L", "--"), ("gift", "V + L + G", "1"), ("no_language", "V + G", "1")]
+MODALITY_ROWS = [("base", "V + L"), ("gift", "V + L + G"), ("no_language", "V + G")]
 GOAL_COLUMNS = [("degraded", "Degraded"), ("susie", "SuSIE"), ("turbo", "Turbo"), ("ours", "Ours"),
                 ("ours_filtered", "Ours (filtered)"), ("gt", "GT Goal")]
 
@@ -229,10 +229,19 @@ def injection_ablation(runs, backbone, benchmark, setting, tasks, source, seed) 
                           tasks, source, seed, ["Method"])
 
 
-def modality_ablation(runs, backbone, benchmark, setting, tasks, source, seed) -> Table:
+def finetune_budget(finetune) -> str:
+    """The fine-tune's budget as run: `finetune.steps` when set (it replaces the epochs), else the epochs."""
+    if finetune.steps is not None:
+        return f"{finetune.steps} steps"
+    return f"{finetune.epochs} epoch" + ("s" if finetune.epochs != 1 else "")
+
+
+def modality_ablation(runs, backbone, benchmark, setting, tasks, source, seed, budget: str) -> Table:
+    """The paper's modality table; its Epochs column becomes the fine-tune's budget (`finetune_budget`)."""
     title = f"Input-modality ablation ({backbone}, {SETTING_NAMES[setting]}): success rate (%)"
-    return _variant_table("ablation_modality", title, runs, MODALITY_ROWS, backbone, benchmark, setting,
-                          tasks, source, seed, ["Modalities", "Epochs"])
+    rows = [(policy, label, "--" if policy == "base" else budget) for policy, label in MODALITY_ROWS]
+    return _variant_table("ablation_modality", title, runs, rows, backbone, benchmark, setting,
+                          tasks, source, seed, ["Modalities", "Fine-tune"])
 
 
 def _columns_table(name: str, title: str, found: dict[str, dict | None], setting: str, tasks: list[str],

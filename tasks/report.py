@@ -49,7 +49,8 @@ def build_tables(params: Params, runs: dict) -> list[report.Table]:
               for b in params.evaluate.benchmarks]
     tables += [
         report.injection_ablation(runs, ab.backbone, ab.benchmark, ab.setting, tasks, source, seed),
-        report.modality_ablation(runs, ab.backbone, ab.benchmark, ab.setting, tasks, source, seed),
+        report.modality_ablation(runs, ab.backbone, ab.benchmark, ab.setting, tasks, source, seed,
+                                 report.finetune_budget(params.finetune)),
         report.goal_quality(runs, ab.backbone, ab.benchmark, ab.setting, tasks, seed),
         report.seed_robustness(runs, ab.backbone, ab.benchmark, ab.setting, tasks, params.goals.seed_source,
                                [seed, *params.goals.extra_seeds]),

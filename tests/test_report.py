@@ -244,3 +244,20 @@ def test_a_run_on_other_seeds_is_left_out(tmp_path):
         "mini-cogact-gift-tabletop-gt-42.json": "validation seeds, not evaluation",
         "mini-cogact-baseline-tabletop-gt-42.json":
             f"episode seeds {OFFSET + 1}..{OFFSET + 24} (24), not {OFFSET}..{OFFSET + 23} (24)"}
+
+
+def test_modality_table_states_the_fine_tune_budget_it_ran(tmp_path):
+    """The paper's 'Epochs' column: a step budget (finetune.steps) is shown as steps, not as 1 epoch."""
+    from gift_core.config import TrainParams
+
+    evaluate = tmp_path / "evaluate"
+    for policy in ("base", "gift", "no_language"):
+        write_evaluation(evaluate, "mini-cogact", policy, "gt", RATES.get(policy, RATES["gift"]))
+    runs = report.load_evaluations(evaluate).runs
+    for budget, shown in ((TrainParams(epochs=1, batch_size=32, lr=3e-4, steps=500), "500 steps"),
+                          (TrainParams(epochs=2, batch_size=32, lr=3e-4), "2 epochs"),
+                          (TrainParams(epochs=1, batch_size=32, lr=3e-4), "1 epoch")):
+        table = report.modality_ablation(runs, "mini-cogact", "tabletop", "visual_matching", TASKS, "gt", 42,
+                                         report.finetune_budget(budget))
+        assert table.header[1] == "Fine-tune"
+        assert [row[1] for row in table.rows] == ["--", shown, shown]
