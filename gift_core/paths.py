@@ -62,3 +62,8 @@ def goal_set_cache(source: str, seed: int, seeds: str = "evaluation") -> Path:
 
 def metrics_path(stage: str, name: str) -> Path:
     return METRICS / stage / f"{name}.json"
+
+
+def metrics_folder(stage: str, seeds: str = "evaluation") -> str:
+    """`evaluate` for the evaluation seeds (the report reads it), `evaluate_validation` for the validation ones."""
+    return stage if seeds == "evaluation" else f"{stage}_{seeds}"

@@ -68,7 +68,7 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
     uses_goal = variant != "base" and params.variants[variant].goal
     settings = [setting] if setting else params.settings_of(benchmark)
     name = evaluation_name(backbone, variant, benchmark, source, seed)
-    folder = "evaluate" if seeds == "evaluation" else f"evaluate_{seeds}"
+    folder = paths.metrics_folder("evaluate", seeds)
     specs = rollouts.eval_specs(benchmark, benchmark_spec(params, benchmark).task_families, settings,
                                 params.evaluate.trials_per_task, params.seed_offset_of(seeds))
     # goal_source: the goals of the table this run belongs to (base and baseline runs read none: uses_goal)

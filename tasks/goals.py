@@ -115,5 +115,5 @@ def goals(params: Params, source: str, seed: int, seeds: str = "evaluation") -> 
                    "generated": generated,
                    "hits": sum(stats["hits"] for _, stats in parts), "seconds": seconds,
                    "seconds_per_goal": seconds_per_goal(index.values(), cache_dir)}  # batch-1, from the sidecars
-        write_metrics(paths.metrics_path("goals" if seeds == "evaluation" else f"goals_{seeds}", name), metrics)
+        write_metrics(paths.metrics_path(paths.metrics_folder("goals", seeds), name), metrics)
         return metrics
