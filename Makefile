@@ -22,6 +22,7 @@ MLFLOW_PORT ?= 5000
 
 help:
 	@echo "make pipeline  install (once) and run every DVC stage of the embedded default, one per core at once"
+	@echo "               (PROFILE=NAME: of params.yaml merged with profiles/NAME.yaml, e.g. PROFILE=goal_hidden)"
 	@echo "make test      install (once) and run the test suite"
 	@echo "make test-fast the fast unit tests only"
 	@echo "make bench     run the speed benches in bench/ (the diagnostics are run by hand)"
@@ -40,7 +41,9 @@ setup: system-deps
 	@git config user.name >/dev/null || git config user.name "gift"
 	@[ -d .dvc ] || $(RUN) dvc init -q
 
+# PROFILE=NAME first merges profiles/NAME.yaml into params.yaml (`gift use-profile`; run it in its own clone)
 pipeline: setup
+	$(if $(PROFILE),$(RUN) python -m tasks.cli use-profile $(PROFILE))
 	$(RUN) python -m tasks.cli pipeline
 
 # TESTS picks what to run, e.g. make test TESTS="tests/test_report.py -k rows"

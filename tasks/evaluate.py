@@ -56,6 +56,16 @@ def run_rollouts(params: Params, policy_dir: str, specs: list, goals: dict | Non
     return {"records": sorted(records, key=lambda r: (r["setting"], r["task"], r["seed"]))}
 
 
+def goal_index(source: str, seed: int, seeds: str) -> Path:
+    """The goal index of a seed range, or an error naming the command that generates it."""
+    index = paths.goal_index_path(source, seed, seeds)
+    if not index.exists():
+        command = f"gift run-stage goals --source {source} --seed {seed}" + (
+            "" if seeds == "evaluation" else f" --seeds {seeds}")
+        raise FileNotFoundError(f"no goals for the {seeds} seeds ({index}): run `{command}` first")
+    return index
+
+
 @task(name="evaluate")
 def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source: str, seed: int,
              setting: str | None = None, seeds: str = "evaluation") -> dict:
@@ -78,12 +88,7 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
                    log_params={"trials_per_task": params.evaluate.trials_per_task}):
         goals = None
         if uses_goal:
-            index = paths.goal_index_path(source, seed, seeds)
-            if not index.exists():
-                command = f"gift run-stage goals --source {source} --seed {seed}" + (
-                    "" if seeds == "evaluation" else f" --seeds {seeds}")
-                raise FileNotFoundError(f"no goals for the {seeds} seeds ({index}): run `{command}` first")
-            goals = load_goals(index, paths.goal_set_cache(source, seed, seeds))
+            goals = load_goals(goal_index(source, seed, seeds), paths.goal_set_cache(source, seed, seeds))
             goals = {s.key: goals[s.key] for s in specs}
         started = time.perf_counter()
         summary = run_rollouts(params, str(paths.policy_dir(benchmark, backbone, variant)), specs, goals)

@@ -355,3 +355,18 @@ def test_a_code_change_regenerates_a_goal_with_the_same_noise_draw(tmp_path):
     other_seed, _ = generate_goals(episodes, source, 7, tmp_path / "c", progress=False, gt_goals=gt)
     assert not np.array_equal(GoalCache(tmp_path / "a").get(before[episodes[0][0].key]),
                               GoalCache(tmp_path / "c").get(other_seed[episodes[0][0].key]))
+
+
+def test_evaluating_seeds_without_their_goals_names_the_command(tmp_path, monkeypatch):
+    from gift_core import paths
+    from tasks.evaluate import goal_index
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(FileNotFoundError, match=r"run `gift run-stage goals --source gt --seed 42 --seeds validation`"):
+        goal_index("gt", 42, "validation")
+    with pytest.raises(FileNotFoundError, match=r"run `gift run-stage goals --source ours --seed 22` first"):
+        goal_index("ours", 22, "evaluation")
+    save_goal_index({}, paths.goal_index_path("gt", 42, "validation"))
+    assert goal_index("gt", 42, "validation") == Path("goals/index/gt-42-validation.json")
+    assert paths.goal_set_cache("gt", 42, "validation") == Path("goals/cache/gt-42-validation")
+    assert paths.goal_index_path("gt", 42) == Path("goals/index/gt-42.json")   # the DVC stage's, unchanged

@@ -42,3 +42,14 @@ def test_the_train_speed_bench_trains_through_fit():
     spec.loader.exec_module(train_speed)
     seconds, loss = train_speed.run("mini-openvla", "finetune", "float32", 2)
     assert seconds > 0 and loss == loss   # trained: a finite loss
+
+
+def test_make_pipeline_with_a_profile_merges_it_into_params_first():
+    def commands(*args):
+        out = subprocess.run(["make", "-n", "pipeline", *args], cwd=REPO, capture_output=True, text=True, check=True)
+        return [line for line in out.stdout.splitlines() if "tasks.cli" in line]
+
+    plain, profiled = commands(), commands("PROFILE=goal_hidden")
+    assert plain[-1].endswith("python -m tasks.cli pipeline") and profiled[-1] == plain[-1]
+    assert "tasks.cli use-profile goal_hidden" in profiled[-2]
+    assert not any("use-profile" in line for line in plain)

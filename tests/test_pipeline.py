@@ -191,7 +191,7 @@ def test_flow_runs_without_a_server(smoke):
 def test_a_goal_policy_is_evaluated_on_the_validation_seeds(smoke, tmp_path):
     """Recipes are chosen on the validation seeds: `run-stage goals --seeds validation` caches their goals, and
     `run-stage evaluate --seeds validation` of a GIFT policy reads them (it failed with a KeyError before: the
-    goal index held the evaluation seeds only); without them it names the command to run."""
+    goal index held the evaluation seeds only). Without them: tests/test_goals.py."""
     from smoke_repo import copy_finished_repo
 
     repo = tmp_path / "repo"
@@ -200,9 +200,6 @@ def test_a_goal_policy_is_evaluated_on_the_validation_seeds(smoke, tmp_path):
     stage = [sys.executable, "-m", "tasks.cli", "run-stage"]
     evaluate = stage + ["evaluate", "--backbone", "mini-cogact", "--variant", "gift", "--benchmark", "tabletop",
                         "--source", "gt", "--seed", "42", "--seeds", "validation"]
-    missing = subprocess.run(evaluate, cwd=repo, env=env, capture_output=True, text=True)
-    assert missing.returncode != 0
-    assert "run-stage goals --source gt --seed 42 --seeds validation" in missing.stderr, missing.stderr[-2000:]
     _run(stage + ["goals", "--source", "gt", "--seed", "42", "--seeds", "validation"], repo, env)
     index = json.loads((repo / "goals" / "index" / "gt-42-validation.json").read_text())
     params = yaml.safe_load((repo / "params.yaml").read_text())
