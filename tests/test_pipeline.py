@@ -196,7 +196,7 @@ def test_a_goal_policy_is_evaluated_on_the_validation_seeds(smoke, tmp_path):
 
     repo = tmp_path / "repo"
     copy_finished_repo(smoke["repo"], repo)
-    env = {**smoke["env"], "PYTHONPATH": str(repo), "PREFECT_HOME": str(repo / ".prefect")}
+    env = {**smoke["server_env"], "PYTHONPATH": str(repo), "PREFECT_HOME": str(repo / ".prefect")}   # no ephemeral server
     stage = [sys.executable, "-m", "tasks.cli", "run-stage"]
     evaluate = stage + ["evaluate", "--backbone", "mini-cogact", "--variant", "gift", "--benchmark", "tabletop",
                         "--source", "gt", "--seed", "42", "--seeds", "validation"]
