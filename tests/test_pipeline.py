@@ -203,11 +203,11 @@ def test_a_goal_policy_is_evaluated_on_the_validation_seeds(smoke, tmp_path):
     _run(stage + ["goals", "--source", "gt", "--seed", "42", "--seeds", "validation"], repo, env)
     index = json.loads((repo / "goals" / "index" / "gt-42-validation.json").read_text())
     params = yaml.safe_load((repo / "params.yaml").read_text())
-    validation = params["evaluate"]["validation_seed_offset"]
-    assert {int(key.rsplit("/", 1)[1]) for key in index} == set(range(validation, validation + 2))
+    validation, trials = params["evaluate"]["validation_seed_offset"], params["evaluate"]["trials_per_task"]
+    assert {int(key.rsplit("/", 1)[1]) for key in index} == set(range(validation, validation + trials))
     _run(evaluate, repo, env)
     [metrics] = (repo / "metrics" / "evaluate_validation").glob("*.json")
     episodes = json.loads(metrics.read_text())["episodes"]
     tasks = params["benchmarks"]["tabletop"]["task_families"]
     assert sorted((e["task"], e["seed"]) for e in episodes) == sorted(
-        (t, s) for t in tasks for s in range(validation, validation + params["evaluate"]["trials_per_task"]))
+        (t, s) for t in tasks for s in range(validation, validation + trials))
