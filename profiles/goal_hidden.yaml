@@ -2,8 +2,9 @@
 # Meta-World reach-v3 and push-v3 with each task's goal site transparent (`metaworld_goal_hidden`): the first
 # frame does not show the target, the GT goal frame does, and the scripted experts, physics and success are
 # Meta-World's. It is the paper's regime: a base that can do the motion, a failure that comes from not knowing
-# the goal, a goal image that carries it. Run: `gift pipeline --profile goal_hidden` (in its own clone or
-# workspace: it shares the output paths of the default matrix). Recipe as docs/goal-reading.md's ladder
+# the goal, a goal image that carries it. Run: `make pipeline PROFILE=goal_hidden`, which merges this file into
+# params.yaml first, as DVC reads params.yaml (in its own clone: it shares the default matrix's output paths).
+# Recipe as docs/goal-reading.md's ladder
 # (200 demos per task, 12 held out, a 10-epoch base). The fine-tune budget, shared by GIFT, its no-goal twin
 # and the ablations, was chosen on the validation seeds (README, "Goal reading in the pipeline").
 profile: goal_hidden
