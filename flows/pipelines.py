@@ -16,7 +16,7 @@ from typing import Callable
 from prefect import flow
 
 from flows.dvc_tasks import StageFailed, ablation_targets, default_jobs, record_pipeline_times, repro, summary
-from gift_core.config import load_params
+from gift_core.config import load_params, require_applied
 from tasks.stage_flows import end_unfinished_children, exported_flow_run, tag_flow_run
 from tasks.tracking import git_commit, pipeline_run
 from tasks.zygote import zygote_server
@@ -46,6 +46,7 @@ def run_stages(targets: list[str] | None, profile: str | None, jobs: int | None 
     """Inside one of the flows below: bring `targets` (None: every stage) up to date (flows/dvc_tasks.py)."""
     from prefect.runtime import flow_run
 
+    require_applied(profile)   # a deployment's profile too: DVC reads params.yaml
     params = load_params(profile=profile)
     settings = {"targets": targets or "all", "jobs": jobs or default_jobs(), "force": force}
     try:

@@ -17,6 +17,7 @@ from pathlib import Path
 from prefect import serve
 
 from flows.pipelines import gift_ablation, gift_pipeline, gift_seeds
+from gift_core.config import ConfigError, require_applied
 from tasks.prefect_server import start_server, wait_for_server
 
 ABLATIONS = ("injection", "modality", "goal_quality")
@@ -54,6 +55,10 @@ def main() -> None:
     parser.add_argument("--profile", default=None)
     parser.add_argument("--no-server", action="store_true", help="use the server at $PREFECT_API_URL")
     args = parser.parse_args()
+    try:   # served runs go through DVC, which reads params.yaml
+        require_applied(args.profile)
+    except ConfigError as error:
+        parser.error(str(error))
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))   # so prefect.toml goes
     server = None
     if not args.no_server:

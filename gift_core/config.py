@@ -436,13 +436,33 @@ def profile_path(name: str, root: Path = REPO_ROOT) -> Path:
     return path
 
 
+def selected_profile(profile: str | None) -> str | None:
+    """The profile named, else $GIFT_PROFILE's, else none."""
+    return profile if profile is not None else os.environ.get("GIFT_PROFILE") or None
+
+
 def load_params(path: str | Path | None = None, profile: str | None = None) -> Params:
     """Load params.yaml (default: the repo's), overlaid with a profile if one is named."""
     path = Path(path) if path else Path.cwd() / "params.yaml"
     raw = read_yaml(path)
-    profile = profile if profile is not None else os.environ.get("GIFT_PROFILE") or None
+    profile = selected_profile(profile)
     source = str(path)
     if profile:
         raw = deep_merge(raw, read_yaml(profile_path(profile, path.parent)))
         source = f"{path} + profiles/{profile}.yaml"
     return validate_params(raw, source)
+
+
+def require_applied(profile: str | None, path: str | Path | None = None) -> None:
+    """A pipeline's stages run under DVC, which reads params.yaml: a profile (named, or $GIFT_PROFILE's) reaches
+    them only once merged into it (`gift use-profile`). Refuse one that is not: the run would get the default
+    params under the profile's name."""
+    profile = selected_profile(profile)
+    if not profile:
+        return
+    path = Path(path) if path else Path.cwd() / "params.yaml"
+    raw = read_yaml(path)
+    if deep_merge(raw, read_yaml(profile_path(profile, path.parent))) != raw:
+        raise ConfigError(f"profile {profile!r} is not merged into {path}, and DVC runs the stages with that file: "
+                          f"run `gift use-profile {profile}` (or `make pipeline PROFILE={profile}`) first, in a "
+                          f"clone of its own, as the profile shares the default's output paths")

@@ -18,7 +18,7 @@ from typing import Optional
 
 import typer
 
-from gift_core.config import ConfigError, load_params
+from gift_core.config import ConfigError, load_params, require_applied
 from tasks.stage_flows import api_configured, run_stage_flow
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
@@ -67,9 +67,13 @@ STAGES = {
 }
 
 
-def _load(params_file: Optional[str], profile: Optional[str]):
+def _load(params_file: Optional[str], profile: Optional[str], applied: bool = False):
+    """Params, or exit 2 with the config error; `applied`: the profile must be in params.yaml (a DVC run)."""
     try:
-        return load_params(params_file, profile)
+        params = load_params(params_file, profile)
+        if applied:
+            require_applied(profile, params_file)
+        return params
     except ConfigError as error:
         typer.secho(str(error), fg="red", err=True)
         raise typer.Exit(2)
@@ -208,7 +212,7 @@ def pipeline(
     it). SIGTERM / Ctrl-C stop every running stage; the parent run then ends KILLED."""
     from tasks.prefect_server import local_server
 
-    _load(None, profile)   # a bad params.yaml or profile fails here, with its message
+    _load(None, profile, applied=True)   # a bad params.yaml, or a profile not in it, fails here with its message
     _exit_on_sigterm()   # the scheduler forwards SIGTERM to the stages while they run; before and after, exit cleanly
     with local_server():
         # Prefect reads its settings when first imported: after local_server has named the server

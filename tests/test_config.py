@@ -200,3 +200,47 @@ def test_the_videos_goal_dependent_tasks_need_not_be_in_the_ablation_benchmark()
     raw["videos"]["goal_source_tasks"] = ["stakc"]
     with pytest.raises(ConfigError, match=r"videos\.goal_source_tasks: unknown task\(s\) \['stakc'\]"):
         validate_params(raw)
+
+
+def a_clone_with_profiles(tmp_path: Path) -> Path:
+    """params.yaml and profiles/ of this checkout, nothing else."""
+    (tmp_path / "profiles").mkdir()
+    (tmp_path / "params.yaml").write_text((ROOT / "params.yaml").read_text())
+    for profile in (ROOT / "profiles").glob("*.yaml"):
+        (tmp_path / "profiles" / profile.name).write_text(profile.read_text())
+    return tmp_path
+
+
+def test_a_pipeline_refuses_a_profile_dvc_would_not_see(tmp_path, monkeypatch):
+    """DVC runs the stages with params.yaml: `gift pipeline --profile NAME` (or $GIFT_PROFILE) on a params.yaml
+    without it would run the default params under the profile's name, so it refuses and names use-profile."""
+    from typer.testing import CliRunner
+
+    from flows.pipelines import run_stages
+    from tasks.cli import app
+
+    monkeypatch.chdir(a_clone_with_profiles(tmp_path))
+    monkeypatch.delenv("GIFT_PROFILE", raising=False)
+    refused = CliRunner().invoke(app, ["pipeline", "--profile", "smoke"])
+    assert refused.exit_code == 2, refused.output
+    assert "gift use-profile smoke" in refused.output
+    with pytest.raises(ConfigError, match="use-profile smoke"):   # the flows (deployment runs) refuse too
+        run_stages(None, "smoke")
+    monkeypatch.setenv("GIFT_PROFILE", "smoke")
+    with pytest.raises(ConfigError, match="use-profile smoke"):
+        run_stages(None, None)
+
+
+def test_a_pipeline_accepts_a_profile_once_params_yaml_holds_it(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from gift_core.config import require_applied
+    from tasks.cli import app
+
+    monkeypatch.chdir(a_clone_with_profiles(tmp_path))
+    with pytest.raises(ConfigError, match="not merged into"):
+        require_applied("goal_hidden", tmp_path / "params.yaml")
+    assert CliRunner().invoke(app, ["use-profile", "goal_hidden"]).exit_code == 0
+    require_applied("goal_hidden", tmp_path / "params.yaml")
+    with pytest.raises(ConfigError, match="use-profile smoke"):   # another profile is still refused
+        require_applied("smoke", tmp_path / "params.yaml")
