@@ -20,6 +20,7 @@ import os
 import time
 from collections import defaultdict
 from collections.abc import Mapping
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -192,11 +193,27 @@ WORKER_START = "forkserver"   # or "spawn": every worker a fresh interpreter tha
 WORKER_PRELOAD = ["gift_core.evaluate", "gift_core.policies"]
 
 
-def worker_context():
+def worker_context(preload: list[str] = WORKER_PRELOAD):
     context = multiprocessing.get_context(WORKER_START)
     if WORKER_START == "forkserver":
-        context.set_forkserver_preload(WORKER_PRELOAD)   # read when this process's forkserver starts
+        context.set_forkserver_preload(preload)   # read when this process's forkserver starts
     return context
+
+
+@contextmanager
+def worker_pool(processes: int, initializer=None, initargs: tuple = (), preload: list[str] = WORKER_PRELOAD):
+    """A Pool whose workers, once the work is done, finish and exit (close, join): a terminated one (Pool's own
+    `with`) leaves its progress bar's semaphore to the resource tracker, which warns of a leak. On an error
+    they are terminated."""
+    pool = worker_context(preload).Pool(processes, initializer, initargs)
+    try:
+        yield pool
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
 
 
 def _init_worker(policy_dir: str, image_size: int, max_steps: int | None, envs_per_worker: int,
@@ -253,10 +270,9 @@ def evaluate(policy_dir: str | Path, specs: list[EpisodeSpec], goals: Mapping[st
     jobs = [(part, None if goals is None else {s.key: np.asarray(goals[s.key], dtype=np.uint8) for s in part})
             for part in parts]
     os.environ.setdefault("MUJOCO_GL", "egl")   # before the forkserver starts: it keeps the environment it had
-    context = worker_context()
     results, warmups = [], []
-    with context.Pool(len(jobs), initializer=_init_worker,
-                      initargs=(str(policy_dir), image_size, max_steps, envs_per_worker, progress)) as pool:
+    initargs = (str(policy_dir), image_size, max_steps, envs_per_worker, progress)
+    with worker_pool(len(jobs), _init_worker, initargs) as pool:
         for part, warmup in pool.imap_unordered(_run_jobs, jobs):
             results.extend(part); warmups.append(warmup)
     results.sort(key=lambda r: (r.setting, r.task, r.seed))

@@ -170,3 +170,35 @@ def test_first_observations_of_reused_envs_equal_fresh_ones():
         fresh_obs, fresh_info = first_observation(spec)
         assert np.array_equal(obs["image"], fresh_obs["image"]) and np.array_equal(obs["state"], fresh_obs["state"])
         assert info["instruction"] == fresh_info["instruction"]
+
+
+POOL_SCRIPT = '''
+import sys
+from tqdm import tqdm
+from gift_core.evaluate import worker_pool
+
+def job(n):   # a progress bar, as the rollout workers draw: tqdm's lock is a semaphore
+    return sum(1 for _ in tqdm(range(n), file=sys.stderr, leave=False))
+
+if __name__ == "__main__":
+    with worker_pool(2, preload=["tqdm"]) as pool:
+        print(sorted(pool.imap_unordered(job, [3, 4])))
+'''
+
+
+def test_evaluation_workers_exit_without_leaking_semaphores(tmp_path):
+    """The workers finish and exit when the work is done: a terminated worker left its progress bar's semaphore to
+    the resource tracker, which warned `leaked semaphore objects` after 7 of 8 runs (tried by hand)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = tmp_path / "pool.py"
+    script.write_text(POOL_SCRIPT)
+    root = Path(__file__).resolve().parent.parent
+    for _ in range(6):
+        done = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True,
+                              timeout=120, env={**__import__("os").environ, "PYTHONPATH": str(root)})
+        assert done.returncode == 0, done.stderr
+        assert done.stdout.strip() == "[3, 4]"
+        assert "leaked semaphore" not in done.stderr, done.stderr
