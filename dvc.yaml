@@ -493,6 +493,7 @@ stages:
     deps:
       - metrics/evaluate
       - metrics/goals
+      - metrics/pretrain   # the precision each base trained in, for the provenance
       - metrics/finetune
       - metrics/edit_quality
       - metrics/goal_info

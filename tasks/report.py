@@ -92,9 +92,20 @@ def write_summary(params: Params, runs: dict) -> list[Path]:
     return written
 
 
+def training_precisions() -> dict[str, str]:
+    """The precision(s) the pretrain and finetune stages recorded in their metrics, e.g. `bfloat16`, `none`
+    (strings, which `dvc metrics diff` compares; it leaves lists out)."""
+    def recorded(stage: str) -> str:
+        found = {json.loads(path.read_text()).get("precision") for path in (paths.METRICS / stage).glob("*.json")}
+        return "+".join(sorted(found - {None})) or "none"
+    return {stage: recorded(stage) for stage in ("pretrain", "finetune")}
+
+
 def write_provenance(params: Params) -> Path:
-    """The commit, CPU and profile the summaries came from, beside them: `dvc metrics diff` names both runs'."""
-    write_file(PROVENANCE, json.dumps(provenance(params, str(SUMMARY)), indent=1, sort_keys=True) + "\n")
+    """The commit, CPU, training precisions and profile the summaries came from, beside them: `dvc metrics diff`
+    names both runs'."""
+    record = {**provenance(params, str(SUMMARY)), "training_precision": training_precisions()}
+    write_file(PROVENANCE, json.dumps(record, indent=1, sort_keys=True) + "\n")
     return PROVENANCE
 
 

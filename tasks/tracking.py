@@ -69,13 +69,16 @@ def cpu_model() -> str:
 
 def provenance(params: Params, results: str) -> dict:
     """Where a result came from: the commit (`+dirty` if a tracked file other than the pipeline's own
-    records, `results` and dvc.lock, differs from it), the CPU, its cores and the profile."""
+    records, `results` and dvc.lock, differs from it), the CPU (its model and torch's capability: AVX2 or
+    AVX512 decides the precision `auto` trains in), its cores and the profile."""
+    from gift_core.hardware import capability
+
     commit = git_commit()
     changed = commit != "unknown" and subprocess.run(
         ["git", "diff", "--quiet", "HEAD", "--", ".", f":(exclude){results}", ":(exclude)dvc.lock"],
         capture_output=True).returncode != 0
     return {"git_commit": commit[:12] + ("+dirty" if changed else ""), "cpu": cpu_model(),
-            "cores": os.cpu_count(), "profile": params.profile}
+            "cpu_capability": capability().cpu, "cores": os.cpu_count(), "profile": params.profile}
 
 
 def dvc_lock_hash() -> str:

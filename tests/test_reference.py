@@ -16,6 +16,7 @@ from PIL import Image
 from typer.testing import CliRunner
 
 from gift_core.config import load_params
+from gift_core.hardware import capability
 from tasks.cli import app
 from tasks.report import write_provenance
 from tasks.tracking import cpu_model
@@ -65,7 +66,9 @@ def test_a_fresh_clone_diffs_its_run_against_the_committed_reference(tmp_path, m
     trials = params.evaluate.trials_per_task
     assert reference[summary]["data"]["gift"]["VM"] == 2 * trials / 100
     assert reference["metrics/summary/provenance.json"]["data"] == {
-        "git_commit": code_commit[:12], "cpu": cpu_model(), "cores": os.cpu_count(), "profile": params.profile}
+        "git_commit": code_commit[:12], "cpu": cpu_model(), "cpu_capability": capability().cpu,
+        "cores": os.cpu_count(), "profile": params.profile,
+        "training_precision": {"pretrain": "none", "finetune": "none"}}   # no training stage ran here
 
     # the newcomer's figures: none before the report, then dvc plots show into the git-ignored dvc_plots/
     monkeypatch.chdir(clone)
@@ -89,3 +92,19 @@ def test_a_fresh_clone_diffs_its_run_against_the_committed_reference(tmp_path, m
     reference_commit = run(["git", "rev-parse", "HEAD"], clone).strip()
     assert diff["metrics/summary/provenance.json"]["git_commit"] == {"old": code_commit[:12],
                                                                      "new": reference_commit[:12] + "+dirty"}
+
+
+def test_provenance_names_the_cpu_capability_and_the_training_precisions(tmp_path, monkeypatch):
+    """Two AMD EPYCs, one AVX2-only and one with AVX512-BF16, train in float32 and bfloat16 (`precision: auto`),
+    so their bases and every number differ: the reference says which it was."""
+    shutil.copy(ROOT / "params.yaml", tmp_path / "params.yaml")
+    monkeypatch.chdir(tmp_path)
+    for stage, name, precision in [("pretrain", "tabletop-mini-cogact", "bfloat16"),
+                                   ("pretrain", "metaworld-mini-cogact", "bfloat16"),
+                                   ("finetune", "tabletop-mini-cogact-gift", "float32")]:
+        (tmp_path / "metrics" / stage).mkdir(parents=True, exist_ok=True)
+        (tmp_path / "metrics" / stage / f"{name}.json").write_text(json.dumps({"precision": precision, "steps": 3}))
+    (tmp_path / "metrics" / "finetune" / "tabletop-mini-cogact-gift-loss.csv").write_text("step,loss\n0,1\n")
+    written = json.loads(write_provenance(load_params()).read_text())
+    assert written["cpu_capability"] == capability().cpu
+    assert written["training_precision"] == {"pretrain": "bfloat16", "finetune": "float32"}
