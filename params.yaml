@@ -129,7 +129,7 @@ ablations:
   backbone: mini-cogact
   setting: visual_matching
   variants: [no_contrast, film, cross_attn, no_language]   # extra fine-tunes (injection and modality tables)
-  goal_sources: [degraded, susie, turbo]                   # the gift policy with other goals (goal-quality table;
+  goal_sources: [degraded, susie, turbo, ours_filtered]    # the gift policy with other goals (goal-quality table;
                                                            # ours comes from evaluate.extra_goal_sources)
 
 videos:                      # stage videos: base vs GIFT on the ablation backbone and benchmark

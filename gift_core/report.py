@@ -31,6 +31,7 @@ INJECTION_ROWS = [("base", "Base"), ("no_contrast", "GIFT w/o semantic contrast"
 MODALITY_ROWS = [("base", "V + L"), ("gift", "V + L + G"), ("no_language", "V + G")]
 GOAL_COLUMNS = [("degraded", "Degraded"), ("susie", "SuSIE"), ("turbo", "Turbo"), ("ours", "Ours"),
                 ("ours_filtered", "Ours (filtered)"), ("gt", "GT Goal")]
+GOAL_DIFFERENCES = [("ours_filtered", "ours"), ("gt", "ours")]   # (a, b): the goal-quality table's a − b columns
 
 
 Value = Interval | float | None   # a bar: with a 95% interval, a plain number, or missing
@@ -257,9 +258,18 @@ def _columns_table(name: str, title: str, found: dict[str, dict | None], setting
 
 
 def goal_quality(runs, backbone, benchmark, setting, tasks, seed) -> Table:
-    found = {label: find_run(runs, backbone, "gift", benchmark, setting, s, seed) for s, label in GOAL_COLUMNS}
+    """GIFT with each goal source, then each of GOAL_DIFFERENCES (paired by seed): what filtering the editor's
+    candidates buys, and how far the editor's goals are from the GT upper bound."""
+    found = {s: find_run(runs, backbone, "gift", benchmark, setting, s, seed) for s, _ in GOAL_COLUMNS}
     title = f"GIFT success (%) under varying goal quality ({backbone}, {SETTING_NAMES[setting]}; injector fixed)"
-    return _columns_table("ablation_goal_quality", title, found, setting, tasks, "Task")
+    labels = dict(GOAL_COLUMNS)
+    differences = {f"{labels[a]} − {labels[b]}": difference_values(found[a], found[b], setting, tasks)
+                   for a, b in GOAL_DIFFERENCES}
+    table = _columns_table("ablation_goal_quality", title, {labels[s]: m for s, m in found.items()}, setting,
+                           tasks, "Task", tuple(differences))
+    for i, row in enumerate(table.rows):
+        row.extend(cell(values[i], signed=True) for values in differences.values())
+    return table
 
 
 def seed_robustness(runs, backbone, benchmark, setting, tasks, source, seeds: list[int]) -> Table:

@@ -261,3 +261,21 @@ def test_modality_table_states_the_fine_tune_budget_it_ran(tmp_path):
                                          report.finetune_budget(budget))
         assert table.header[1] == "Fine-tune"
         assert [row[1] for row in table.rows] == ["--", shown, shown]
+
+
+def test_goal_quality_table_pairs_each_source_against_the_editors(tmp_path):
+    """#22: `ours_filtered`'s effect against `ours`, and the GT goal's margin over `ours`, with paired intervals."""
+    evaluate = tmp_path / "evaluate"
+    for source, shift in (("ours", 0.0), ("ours_filtered", 0.1), ("gt", 0.2), ("degraded", -0.2)):
+        write_evaluation(evaluate, "mini-cogact", "gift", source, {t: r + shift for t, r in RATES["base"].items()})
+    runs = report.load_evaluations(evaluate).runs
+    table = report.goal_quality(runs, "mini-cogact", "tabletop", "visual_matching", TASKS, 42)
+    assert table.header[-2:] == ["Ours (filtered) − Ours", "GT Goal − Ours"]
+    found = {s: runs[("mini-cogact", "gift", "tabletop", "visual_matching", s, 42)] for s in ("ours", "ours_filtered", "gt")}
+    for column, source in ((-2, "ours_filtered"), (-1, "gt")):
+        for row, group in zip(table.rows, [[t] for t in TASKS] + [TASKS]):
+            paired = stats.paired_outcomes([found[source]["episodes"], found["ours"]["episodes"]], "visual_matching",
+                                           group)
+            assert row[column] == stats.difference_interval(paired, 0, 1).percent(signed=True)
+    assert table.rows[-1][-1].startswith("+")
+    assert [row[table.header.index("SuSIE")] for row in table.rows] == ["n/a"] * 5   # a source not run
