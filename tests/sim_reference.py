@@ -4,7 +4,7 @@ the same bytes (tests/test_sim_reference.py).
 
 Every case rolls the benchmark's expert from one seed, with `step(render=False)` on three steps of four and
 `step()` on the fourth (as a lockstep rollout renders only where the policy reads), and hashes (sha256) the
-frames, the states, the rewards, the per-step success and the privileged state the expert and success read (tabletop: qpos;
+frames, the states, the rewards (to 10 decimals), the per-step success and the privileged state the expert and success read (tabletop: qpos;
 Meta-World: its 39-D observation). Regenerate (only where the physics changed on purpose, and say so):
 
     python tests/sim_reference.py
@@ -22,6 +22,7 @@ from gift_core.sim.registry import get_benchmark, make_env
 
 PATH = Path(__file__).parent / "data" / "sim_reference.json"
 SEED = 7
+REWARD_DECIMALS = 10   # door-close and window-close rewards: 1 ulp apart on an AVX512 and an AVX2 CPU
 CASES = ([("tabletop", family, setting) for family in ("pick", "move_near", "drawer", "put_in_drawer", "stack",
                                                         "put_on", "put_in_basket")
           for setting in ("visual_matching", "variant_aggregation")]
@@ -44,7 +45,8 @@ def fingerprint(benchmark: str, task: str, setting: str, seed: int = SEED, size:
             if render:
                 digests["frames"].update(obs["image"].tobytes())
             digests["states"].update(obs["state"].tobytes())
-            digests["rewards"].update(np.float64(reward).tobytes())   # Meta-World's reads its contact test
+            # Meta-World's reads its contact test; rounded, as numpy's AVX512 and AVX2 math differ by an ulp
+            digests["rewards"].update(np.float64(round(float(reward), REWARD_DECIMALS)).tobytes())
             privileged = env.data.qpos if benchmark == "tabletop" else env.raw_obs
             digests["privileged"].update(np.ascontiguousarray(privileged).tobytes())
             successes.append(bool(info["success"]))

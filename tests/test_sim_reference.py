@@ -2,7 +2,10 @@
 (frames, states, per-step success, privileged state) against fingerprints captured from main at 1b37721
 (tests/sim_reference.py). Meta-World's frame digests were regenerated once, on purpose, when its first frame
 was fixed to show the goal site at the episode's target (session 13); its states, rewards, privileged state and
-success digests did not change."""
+success digests did not change. The rewards digests were regenerated once more when they became digests of the
+rewards to 10 decimals: door-close and window-close rewards differ by one ulp between numpy's AVX512 and AVX2
+math (its dispatch; NPY_DISABLE_CPU_FEATURES gives the AVX2 bytes on an AVX512 CPU), and these tests failed
+on an AVX512-BF16 EPYC. Only the 11 Meta-World rewards digests changed, the same under both dispatches."""
 
 import json
 
