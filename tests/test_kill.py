@@ -10,6 +10,7 @@ are forked from a zygote, as under `gift pipeline`: kill -9 of `dvc repro`'s gro
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import time
 from pathlib import Path
@@ -56,11 +57,21 @@ def running(log: Path, stage: str) -> bool:
     return log.exists() and f"Running stage '{stage}" in log.read_text()
 
 
+TRAIN_PROGRESS = re.compile(r"train [^:\r\n]+:\s+\d+%\|[^|]*\|\s*(\d+)/(\d+)")
+
+
+def mid_training(log: Path) -> bool:
+    """The training bar has passed its first step and not its last. (A fixed delay after the pretrain stage
+    started, 2 s, outlasted the smoke pretrain's 1.2 s on an AVX512-BF16 CPU: the kill then landed in DVC's
+    dvc.lock update, which DVC writes in place, and the next repro failed on the truncated lock file.)"""
+    steps = TRAIN_PROGRESS.findall(log.read_text()) if log.exists() else []
+    return bool(steps) and 0 < int(steps[-1][0]) < int(steps[-1][1])
+
+
 # (name, condition on (repo, log, goal sidecars before this run) that says we are inside, then a delay)
 KILL_POINTS = [
     ("inside a dataset write", lambda repo, log, _: any((repo / "data" / "datasets").glob("*.partial-*")), 1.0),
-    ("inside a training step", lambda repo, log, _: running(log, "pretrain@")
-     and any((repo / "models" / "policies").glob("*/*-base")), 2.0),
+    ("inside a training step", lambda repo, log, _: running(log, "pretrain@") and mid_training(log), 0.0),
     ("inside a goal write", lambda repo, log, before: sidecars(repo, "ours-42") > before, 0.0),
     ("inside an evaluation", lambda repo, log, _: running(log, "evaluate"), 4.0),
 ]
