@@ -189,6 +189,7 @@ if __name__ == "__main__":
 def test_evaluation_workers_exit_without_leaking_semaphores(tmp_path):
     """The workers finish and exit when the work is done: a terminated worker left its progress bar's semaphore to
     the resource tracker, which warned `leaked semaphore objects` after 7 of 8 runs (tried by hand)."""
+    import os
     import subprocess
     import sys
     from pathlib import Path
@@ -198,7 +199,7 @@ def test_evaluation_workers_exit_without_leaking_semaphores(tmp_path):
     root = Path(__file__).resolve().parent.parent
     for _ in range(6):
         done = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True,
-                              timeout=120, env={**__import__("os").environ, "PYTHONPATH": str(root)})
+                              timeout=120, env={**os.environ, "PYTHONPATH": str(root)})
         assert done.returncode == 0, done.stderr
         assert done.stdout.strip() == "[3, 4]"
         assert "leaked semaphore" not in done.stderr, done.stderr
