@@ -59,6 +59,7 @@ stages:
       - gift_core/editor
       - tasks/editor.py
     params:
+      - benchmarks   # which of them train the editor (benchmarks.*.trains_editor)
       - editor.base
       - editor.resolution
       - editor.pretrain
@@ -76,6 +77,7 @@ stages:
       - gift_core/editor
       - tasks/editor.py
     params:
+      - benchmarks   # which of them train the editor (benchmarks.*.trains_editor)
       - editor
       - seed
     outs:
@@ -91,6 +93,7 @@ stages:
       - gift_core/editor
       - tasks/editor.py
     params:
+      - benchmarks   # which of them train the editor (benchmarks.*.trains_editor)
       - editor.resolution
       - editor.steps
       - editor.susie
@@ -117,6 +120,7 @@ stages:
       - tasks/editor.py
       - tasks/evaluate.py
     params:
+      - benchmarks   # which of them train the editor (benchmarks.*.trains_editor)
       - goals.filter
       - seed
     outs:
@@ -249,6 +253,7 @@ stages:
       - tasks/policy.py
     params:
       - pretrain
+      - benchmarks.${item.benchmark}   # its own budget keys (benchmarks.*.pretrain)
       - backbone_init
       - seed
     outs:
@@ -281,6 +286,7 @@ stages:
       - tasks/policy.py
     params:
       - finetune
+      - benchmarks.${item.benchmark}   # its own budget keys (benchmarks.*.finetune)
       - variants.${item.variant}
       - seed
     outs:
@@ -310,6 +316,7 @@ stages:
         - tasks/policy.py
       params:
         - finetune
+        - benchmarks.${ablations.benchmark}
         - variants.${item}
         - seed
       outs:

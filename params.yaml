@@ -18,6 +18,15 @@ benchmarks:
     episodes_per_task: 12
     held_out_per_task: 10
     settings: [visual_matching]   # VM only, to keep make pipeline within the hour (MetaWorldEnv has VA too)
+  metaworld_goal_hidden:     # the positive control of goal reading: each task's goal site transparent, so the
+    task_families: [reach-v3, push-v3]   # first frame does not show the target and the GT goal frame does
+    episodes_per_task: 200   # the recipe of docs/goal-reading.md's ladder and profiles/goal_hidden.yaml
+    held_out_per_task: 12
+    settings: [visual_matching]
+    trains_editor: false     # its instructions do not name the target, so the editor's goals cannot know it
+    pretrain: {epochs: 10}   # 30 epochs made GIFT read its goal less (docs/goal-reading.md)
+    finetune: {steps: 1500}  # chosen on the validation seeds (README, "Goal reading in the pipeline"): +5.2
+                             # smallest GIFT-minus-twin gain over the backbones, against +1.0 at 500 steps
 
 dataset:                     # shared by every benchmark's demonstrations
   setting: visual_matching   # demos are recorded in the canonical look
@@ -110,7 +119,7 @@ goals:
     lr: 1.0e-3
 
 evaluate:
-  benchmarks: [tabletop, metaworld]
+  benchmarks: [tabletop, metaworld, metaworld_goal_hidden]
   settings: [visual_matching, variant_aggregation]
   trials_per_task: 48         # 4x the 12 of f23bc03 (issue #14); see the README on what it costs
   seed_offset: 100000

@@ -79,6 +79,18 @@ class DatasetParams(Section):
     train_fraction: float = Field(gt=0.0, lt=1.0)
 
 
+class BudgetOverride(Section):
+    """A benchmark's own training budget: these keys replace the pretrain or finetune section's for it."""
+
+    epochs: int | None = Field(default=None, ge=1)
+    steps: int | None = Field(default=None, ge=1)
+    batch_size: int | None = Field(default=None, ge=1)
+    lr: float | None = Field(default=None, gt=0.0, lt=1.0)
+
+    def applied_to(self, section):
+        return section.model_copy(update=self.model_dump(exclude_none=True))
+
+
 class BenchmarkParams(Section):
     """One benchmark of the matrix: the task families it records demos of and evaluates."""
 
@@ -91,6 +103,13 @@ class BenchmarkParams(Section):
     settings: list[Setting] | None = Field(default=None, min_length=1)
     # share of the demos recorded in each look (default: all in dataset.setting)
     demo_settings: dict[Setting, float] | None = None
+    # this benchmark's recipe where it differs from the pretrain / finetune sections (GIFT and its no-goal
+    # twin share it, so they get the same budget)
+    pretrain: BudgetOverride = BudgetOverride()
+    finetune: BudgetOverride = BudgetOverride()
+    # whether its train triples are in the editor's training set: false where the instruction does not name
+    # the target (only the goal image does), as an instruction-only editor cannot learn such goals
+    trains_editor: bool = True
 
     @field_validator("demo_settings")
     @classmethod
@@ -292,6 +311,8 @@ class Params(Section):
                     check_registered(f"{name} task family", spec.task_families)
                 except ValueError as error:
                     raise ValueError(f"benchmarks.{name}.task_families: {error}") from None
+        if not any(spec.trains_editor for spec in self.benchmarks.values()):
+            raise ValueError("benchmarks: no benchmark has trains_editor: true, so the goal editor has no triples")
         try:
             check_registered("backbone", list(self.backbones))
         except ValueError as error:
@@ -359,6 +380,14 @@ class Params(Section):
     def demo_settings_of(self, benchmark: str) -> dict[str, float]:
         """The share of `benchmark`'s demos recorded in each look: its own `demo_settings`, else dataset.setting."""
         return benchmark_spec(self, benchmark).demo_settings or {self.dataset.setting: 1.0}
+
+    def pretrain_of(self, benchmark: str) -> TrainParams:
+        """The pretrain section with `benchmark`'s own budget keys applied."""
+        return benchmark_spec(self, benchmark).pretrain.applied_to(self.pretrain)
+
+    def finetune_of(self, benchmark: str) -> FinetuneParams:
+        """The finetune section with `benchmark`'s own budget keys applied."""
+        return benchmark_spec(self, benchmark).finetune.applied_to(self.finetune)
 
     def seed_offset_of(self, seeds: str) -> int:
         """First seed of the `evaluation` (test) or `validation` range."""

@@ -4,7 +4,8 @@
 # Meta-World's. It is the paper's regime: a base that can do the motion, a failure that comes from not knowing
 # the goal, a goal image that carries it. Run: `make pipeline PROFILE=goal_hidden`, which merges this file into
 # params.yaml first, as DVC reads params.yaml (in its own clone: it shares the default matrix's output paths).
-# Recipe as docs/goal-reading.md's ladder
+# The default matrix holds the same benchmark and recipe beside the others; this profile runs it alone, with
+# the ablation rows on it. Recipe as docs/goal-reading.md's ladder
 # (200 demos per task, 12 held out, a 10-epoch base). The fine-tune budget, shared by GIFT, its no-goal twin
 # and the ablations, was chosen on the validation seeds (README, "Goal reading in the pipeline").
 profile: goal_hidden
@@ -14,10 +15,8 @@ benchmarks:                      # replaces the default's
     episodes_per_task: 200
     held_out_per_task: 12        # the goal-information set: 12 per task, shuffled within the task
     settings: [visual_matching]
-pretrain:
-  epochs: 10                     # the ladder's base; 30 epochs made GIFT read its goal less (docs/goal-reading.md)
-finetune:
-  steps: 1500                    # validation, GIFT minus its twin, smallest over the backbones: +5.2 (500 steps: +1.0)
+    pretrain: {epochs: 10}       # the ladder's base; 30 epochs made GIFT read its goal less (docs/goal-reading.md)
+    finetune: {steps: 1500}      # validation, GIFT minus its twin, smallest over the backbones: +5.2 (500 steps: +1.0)
 editor:                          # trained but unused: an instruction-only editor cannot know a target that only
   pretrain: {vae_steps: 20, transformer_steps: 20}   # the goal image shows, so the goal sources are gt and degraded
   lora: {epochs: 1}

@@ -23,9 +23,14 @@ def editor_base(params: Params) -> str:
     return str(paths.editor_base_dir()) if params.editor.base == "embedded" else params.editor.base
 
 
+def editor_benchmarks(params: Params) -> list[str]:
+    """The benchmarks whose triples train the editor (`benchmarks.*.trains_editor`)."""
+    return [b for b, spec in params.benchmarks.items() if spec.trains_editor]
+
+
 def train_triples(params: Params) -> Triples:
-    """The train triples of every benchmark: one mixed editor training set, as in the paper."""
-    parts = [load_triples(paths.split_dir(b), "train") for b in params.benchmarks]
+    """The train triples of the editor's benchmarks: one mixed editor training set, as in the paper."""
+    parts = [load_triples(paths.split_dir(b), "train") for b in editor_benchmarks(params)]
     return Triples(first=np.concatenate([p.first for p in parts]), last=np.concatenate([p.last for p in parts]),
                    instructions=[i for p in parts for i in p.instructions], tasks=[t for p in parts for t in p.tasks],
                    episode_indices=[i for p in parts for i in p.episode_indices],

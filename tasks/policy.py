@@ -7,7 +7,7 @@ from prefect import task
 
 from gift_core import paths, train
 from gift_core.atomic import write_file
-from gift_core.config import Params, benchmark_spec
+from gift_core.config import Params
 from gift_core.features import load_features
 from gift_core.data.split import read_manifest
 from gift_core.policies import LEROBOT_BACKBONES, load_policy
@@ -39,18 +39,18 @@ def _train_split(benchmark: str) -> list[int]:
 
 @task(name="pretrain")
 def pretrain(params: Params, backbone: str, benchmark: str) -> dict:
-    benchmark_spec(params, benchmark)
+    budget = params.pretrain_of(benchmark)
     with stage_run(params, "pretrain", f"pretrain-{backbone}-{benchmark}",
                    tags={"backbone": backbone, "benchmark": benchmark},
-                   log_params={"pretrain": params.pretrain.model_dump()}):
+                   log_params={"pretrain": budget.model_dump()}):
         out = paths.policy_dir(benchmark, backbone, "base")
         if backbone in LEROBOT_BACKBONES:   # images through lerobot's dataset
             result = train.pretrain_lerobot(backbone, params.init_of(backbone), paths.dataset_dir(benchmark),
-                                            _train_split(benchmark), params.pretrain, out, seed=params.seed)
+                                            _train_split(benchmark), budget, out, seed=params.seed)
         else:
             episodes = train_episodes(benchmark, images=False)   # features are cached
             result = train.pretrain(backbone, episodes, load_features(paths.features_dir(benchmark)),
-                                    params.pretrain, out, seed=params.seed)
+                                    budget, out, seed=params.seed)
         _log_losses(result.losses)
         _write_loss_curve(paths.METRICS / "pretrain" / f"{benchmark}-{backbone}-loss.csv", result.losses)
         policy = load_policy(out)
@@ -65,21 +65,21 @@ def pretrain(params: Params, backbone: str, benchmark: str) -> dict:
 def finetune(params: Params, backbone: str, variant: str, benchmark: str) -> dict:
     if variant not in params.variants:
         raise ValueError(f"unknown variant {variant!r}; defined: {sorted(params.variants)}")
-    benchmark_spec(params, benchmark)
+    budget = params.finetune_of(benchmark)
     spec = params.variants[variant]
     with stage_run(params, "finetune", f"finetune-{backbone}-{variant}-{benchmark}",
                    tags={"backbone": backbone, "variant": variant, "benchmark": benchmark},
-                   log_params={"finetune": params.finetune.model_dump(), "variant": spec.model_dump()}):
+                   log_params={"finetune": budget.model_dump(), "variant": spec.model_dump()}):
         base_dir, out = paths.policy_dir(benchmark, backbone, "base"), paths.policy_dir(benchmark, backbone, variant)
         if backbone in LEROBOT_BACKBONES:
-            lora = params.finetune.lora.get(backbone)
+            lora = budget.lora.get(backbone)
             result = train.finetune_lerobot(base_dir, spec, paths.dataset_dir(benchmark), _train_split(benchmark),
-                                            params.finetune, out, seed=params.seed,
+                                            budget, out, seed=params.seed,
                                             lora=lora.gift_fields() if lora else None)
         else:
             episodes = train_episodes(benchmark, images=False)   # features are cached
             result = train.finetune(base_dir, spec, episodes, load_features(paths.features_dir(benchmark)),
-                                    params.finetune, out, seed=params.seed)
+                                    budget, out, seed=params.seed)
         _log_losses(result.losses)
         _write_loss_curve(paths.METRICS / "finetune" / f"{benchmark}-{backbone}-{variant}-loss.csv", result.losses)
         base, tuned = load_policy(base_dir), load_policy(out)

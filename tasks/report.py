@@ -50,7 +50,7 @@ def build_tables(params: Params, runs: dict) -> list[report.Table]:
     tables += [
         report.injection_ablation(runs, ab.backbone, ab.benchmark, ab.setting, tasks, source, seed),
         report.modality_ablation(runs, ab.backbone, ab.benchmark, ab.setting, tasks, source, seed,
-                                 report.finetune_budget(params.finetune)),
+                                 report.finetune_budget(params.finetune_of(ab.benchmark))),
         report.goal_quality(runs, ab.backbone, ab.benchmark, ab.setting, tasks, seed),
         report.seed_robustness(runs, ab.backbone, ab.benchmark, ab.setting, tasks, params.goals.seed_source,
                                [seed, *params.goals.extra_seeds]),

@@ -76,6 +76,31 @@ def test_a_benchmark_may_narrow_the_evaluation_settings():
         validate_params(raw)
 
 
+def test_a_benchmark_budget_replaces_only_its_own_keys():
+    params = load_params(ROOT / "params.yaml")
+    hidden = params.pretrain_of("metaworld_goal_hidden"), params.finetune_of("metaworld_goal_hidden")
+    assert hidden[0].epochs == 10 != params.pretrain.epochs and hidden[1].steps == 1500 != params.finetune.steps
+    assert hidden[0].model_copy(update={"epochs": params.pretrain.epochs}) == params.pretrain   # nothing else moved
+    assert hidden[1].model_copy(update={"steps": params.finetune.steps}) == params.finetune
+    assert params.pretrain_of("tabletop") == params.pretrain and params.finetune_of("metaworld") == params.finetune
+    raw = copy.deepcopy(RAW)
+    raw["benchmarks"]["metaworld_goal_hidden"]["finetune"] = {"stpes": 10}
+    with pytest.raises(ConfigError, match=r"benchmarks\.metaworld_goal_hidden\.finetune\.stpes: unknown key"):
+        validate_params(raw)
+
+
+def test_the_editor_trains_on_the_benchmarks_whose_instructions_name_the_goal():
+    from tasks.editor import editor_benchmarks
+
+    assert editor_benchmarks(load_params(ROOT / "params.yaml")) == ["tabletop", "metaworld"]
+    assert editor_benchmarks(load_params(ROOT / "params.yaml", "goal_hidden")) == ["metaworld_goal_hidden"]
+    raw = copy.deepcopy(RAW)
+    for spec in raw["benchmarks"].values():
+        spec["trains_editor"] = False
+    with pytest.raises(ConfigError, match="no benchmark has trains_editor: true"):
+        validate_params(raw)
+
+
 def test_demo_looks_default_to_the_dataset_setting_and_shares_are_checked():
     raw = copy.deepcopy(RAW)
     raw["benchmarks"]["metaworld"].pop("demo_settings", None)

@@ -211,3 +211,23 @@ def test_a_goal_policy_is_evaluated_on_the_validation_seeds(smoke, tmp_path):
     tasks = params["benchmarks"]["tabletop"]["task_families"]
     assert sorted((e["task"], e["seed"]) for e in episodes) == sorted(
         (t, s) for t in tasks for s in range(validation, validation + trials))
+
+
+def test_a_benchmark_budget_reaches_its_training_stages(smoke, tmp_path):
+    """`benchmarks.<name>.finetune` (and `.pretrain`) replace the sections' keys for that benchmark alone: the
+    stages that read them go stale, and the fine-tune trains exactly the benchmark's steps."""
+    from smoke_repo import copy_finished_repo
+
+    repo = tmp_path / "repo"
+    copy_finished_repo(smoke["repo"], repo)
+    env = {**smoke["server_env"], "PYTHONPATH": str(repo), "PREFECT_HOME": str(repo / ".prefect")}
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    assert params["finetune"]["steps"] is None          # the smoke fine-tune is one epoch
+    params["benchmarks"]["tabletop"]["finetune"] = {"steps": 3}
+    (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    changed = {stage.split(":")[-1] for stage in json.loads(_run(["dvc", "status", "--json"], repo, env).stdout)}
+    assert {s for s in changed if s.startswith("finetune@")} and not {"editor_pretrain", "editor_lora"} & changed
+    _run([sys.executable, "-m", "tasks.cli", "run-stage", "finetune", "--backbone", "mini-cogact", "--variant",
+          "gift", "--benchmark", "tabletop"], repo, env)
+    metrics = json.loads((repo / "metrics" / "finetune" / "tabletop-mini-cogact-gift.json").read_text())
+    assert metrics["steps"] == 3
