@@ -19,6 +19,7 @@ import os
 import re
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -80,13 +81,20 @@ def _retry_unless_stopping(task, task_run, state) -> bool:
 
 @task(name="dvc-repro", task_run_name="dvc repro {stage}", retries=1, retry_delay_seconds=2,
       retry_condition_fn=_retry_unless_stopping)
+def repro_command(stage: str, force: bool = False) -> list[str]:
+    """The `dvc repro` of one stage, waiting its turn for DVC's repository lock; dvc.lock is written in one
+    rename (flows/atomic_dvc.py), so a kill during its update leaves the last complete one."""
+    return [sys.executable, "-m", "flows.atomic_dvc", "--wait-for-lock", "repro", "--single-item",
+            *(["--force"] if force else []), stage]
+
+
 def dvc_repro(stage: str, force: bool = False) -> dict:
     """`dvc repro --single-item STAGE` in its own process group, its output in logs/stages/STAGE.log; a failure
     raises (Prefect retries it once: a crashed worker can be transient; not after a stop)."""
     logger = get_run_logger()
     log = LOG_DIR / f"{stage}.log"
     log.parent.mkdir(parents=True, exist_ok=True)
-    command = ["dvc", "--wait-for-lock", "repro", "--single-item", *(["--force"] if force else []), stage]
+    command = repro_command(stage, force)
     before = locked_outs(stage)
     started, wall = time.perf_counter(), time.time()
     with open(log, "w") as out:
@@ -110,8 +118,8 @@ def dvc_repro(stage: str, force: bool = False) -> dict:
 
 def locked_outs(stage: str, lock: Path = Path("dvc.lock")):
     """The outputs (paths and hashes) that dvc.lock records for `stage`; None if it records none, or if the file
-    cannot be read just now (another stage's `dvc repro` rewrites it in place). None then reads as a change,
-    which costs at most a `dvc repro` of a dependent that finds it up to date."""
+    cannot be read (missing, or half written by a plain `dvc`, which writes it in place; the pipeline's `dvc` writes
+    it in one rename). None reads as a change: at most a `dvc repro` of a dependent that finds it up to date."""
     import yaml
 
     try:

@@ -11,7 +11,7 @@ from datetime import datetime
 
 import pytest
 
-from flows.dvc_tasks import locked_outs, readable_log, summary
+from flows.dvc_tasks import locked_outs, readable_log, repro_command, summary
 from flows.pipelines import run_name, targets_label
 from tasks.tracking import variant_first
 
@@ -78,3 +78,42 @@ def test_the_peft_deprecation_notice_is_quiet_in_the_stage_environment():
     env = {**os.environ, "PYTHONWARNINGS": STAGE_ENV["PYTHONWARNINGS"]}
     quiet = subprocess.run([sys.executable, "-c", "import peft"], env=env, capture_output=True, text=True)
     assert quiet.returncode == 0 and "Support for Transformers" not in quiet.stderr, quiet.stderr
+
+
+# Imported by every Python process of the test's subprocesses: DVC's YAML dumper writes the first half of
+# dvc.lock, then the process is SIGKILLed, as a pipeline killed while DVC updates the lock.
+DIE_IN_LOCK_DUMP = """
+import os, signal
+from dvc.utils.serialize import _yaml
+real = _yaml._dump
+def dying(data, stream):
+    if os.environ.get("DIE_IN_LOCK_DUMP") and "lock" in os.path.basename(getattr(stream, "name", "")):
+        import io
+        text = io.StringIO(); real(data, text)
+        stream.write(text.getvalue()[: len(text.getvalue()) // 2]); stream.flush()
+        os.kill(os.getpid(), signal.SIGKILL)
+    return real(data, stream)
+_yaml._dump = dying
+"""
+
+
+def test_a_kill_while_dvc_updates_its_lock_leaves_the_last_complete_lock(tmp_path):
+    """DVC 3.67 rewrites dvc.lock in place (`open(path, "w+")`): a kill in that window left it truncated, and the
+    next `dvc repro` failed validating it (test_kill on an AVX512 EPYC). The pipeline's `dvc repro` writes it in
+    one rename: the old complete lock survives, and the next repro runs the stage again."""
+    repo, hook = tmp_path / "repo", tmp_path / "hook"
+    repo.mkdir(), hook.mkdir()
+    (hook / "sitecustomize.py").write_text(DIE_IN_LOCK_DUMP)
+    (repo / "dvc.yaml").write_text("stages:\n  a: {cmd: echo a > a.txt, outs: [a.txt]}\n"
+                                   "  b: {cmd: echo b > b.txt, outs: [b.txt]}\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(hook), os.getcwd()])}
+    subprocess.run(["dvc", "init", "--no-scm", "-q"], cwd=repo, check=True, env=env)
+    subprocess.run(repro_command("a"), cwd=repo, check=True, env=env, capture_output=True)
+    complete = (repo / "dvc.lock").read_text()
+    killed = subprocess.run(repro_command("b"), cwd=repo, env={**env, "DIE_IN_LOCK_DUMP": "1"}, capture_output=True)
+    assert killed.returncode == -9, killed   # the hook did kill it inside the lock update
+    assert (repo / "dvc.lock").read_text() == complete
+    assert locked_outs("a", repo / "dvc.lock") and locked_outs("b", repo / "dvc.lock") is None
+    again = subprocess.run(repro_command("b"), cwd=repo, env=env, capture_output=True, text=True)
+    assert again.returncode == 0 and "Running stage 'b'" in again.stdout, again
+    assert locked_outs("b", repo / "dvc.lock")
