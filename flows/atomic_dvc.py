@@ -1,4 +1,4 @@
-"""`dvc` with its YAML files (dvc.lock) written in one rename: `python -m flows.atomic_dvc ARGS` is `dvc ARGS`.
+"""`dvc` with its YAML files (dvc.lock) written in one rename: `python flows/atomic_dvc.py ARGS` is `dvc ARGS`.
 
 DVC 3.67 rewrites dvc.lock in place (`open(path, "w+")`, then the dump), so a kill in that window leaves it
 truncated and the next `dvc repro` fails validating it. Here DVC's YAML dump goes through gift_core.atomic's
@@ -9,10 +9,14 @@ lock, and a reader never sees half of one. The pipeline's `dvc repro` runs throu
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
-from dvc.utils.serialize import _common, _yaml
+if __name__ == "__main__":   # run as a file, from any working directory: the project first on the path, not flows/
+    sys.path[0] = str(Path(__file__).resolve().parent.parent)
 
-from gift_core.atomic import write_file
+from dvc.utils.serialize import _common, _yaml  # noqa: E402
+
+from gift_core.atomic import write_file  # noqa: E402
 
 _dump_in_place = _common._dump_data
 

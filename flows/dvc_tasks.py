@@ -79,15 +79,16 @@ def _retry_unless_stopping(task, task_run, state) -> bool:
     return not RUNNING.stopping.is_set()
 
 
-@task(name="dvc-repro", task_run_name="dvc repro {stage}", retries=1, retry_delay_seconds=2,
-      retry_condition_fn=_retry_unless_stopping)
 def repro_command(stage: str, force: bool = False) -> list[str]:
     """The `dvc repro` of one stage, waiting its turn for DVC's repository lock; dvc.lock is written in one
-    rename (flows/atomic_dvc.py), so a kill during its update leaves the last complete one."""
-    return [sys.executable, "-m", "flows.atomic_dvc", "--wait-for-lock", "repro", "--single-item",
-            *(["--force"] if force else []), stage]
+    rename (flows/atomic_dvc.py), so a kill during its update leaves the last complete one. The environment
+    stays this process's: a PYTHONPATH of its own would keep the stages out of the zygote (tasks/zygote.py)."""
+    return [sys.executable, str(Path(__file__).with_name("atomic_dvc.py")), "--wait-for-lock", "repro",
+            "--single-item", *(["--force"] if force else []), stage]
 
 
+@task(name="dvc-repro", task_run_name="dvc repro {stage}", retries=1, retry_delay_seconds=2,
+      retry_condition_fn=_retry_unless_stopping)
 def dvc_repro(stage: str, force: bool = False) -> dict:
     """`dvc repro --single-item STAGE` in its own process group, its output in logs/stages/STAGE.log; a failure
     raises (Prefect retries it once: a crashed worker can be transient; not after a stop)."""

@@ -106,7 +106,7 @@ def test_a_kill_while_dvc_updates_its_lock_leaves_the_last_complete_lock(tmp_pat
     (hook / "sitecustomize.py").write_text(DIE_IN_LOCK_DUMP)
     (repo / "dvc.yaml").write_text("stages:\n  a: {cmd: echo a > a.txt, outs: [a.txt]}\n"
                                    "  b: {cmd: echo b > b.txt, outs: [b.txt]}\n")
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(hook), os.getcwd()])}
+    env = {**os.environ, "PYTHONPATH": str(hook)}   # the hook only: the command finds the project itself
     subprocess.run(["dvc", "init", "--no-scm", "-q"], cwd=repo, check=True, env=env)
     subprocess.run(repro_command("a"), cwd=repo, check=True, env=env, capture_output=True)
     complete = (repo / "dvc.lock").read_text()
