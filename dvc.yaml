@@ -59,7 +59,7 @@ stages:
       - gift_core/editor
       - tasks/editor.py
     params:
-      - benchmarks   # which of them train the editor (benchmarks.*.trains_editor)
+      - editor.excluded_benchmarks   # whose triples it leaves out
       - editor.base
       - editor.resolution
       - editor.pretrain
@@ -77,7 +77,6 @@ stages:
       - gift_core/editor
       - tasks/editor.py
     params:
-      - benchmarks   # which of them train the editor (benchmarks.*.trains_editor)
       - editor
       - seed
     outs:
@@ -93,7 +92,7 @@ stages:
       - gift_core/editor
       - tasks/editor.py
     params:
-      - benchmarks   # which of them train the editor (benchmarks.*.trains_editor)
+      - editor.excluded_benchmarks   # whose triples it leaves out
       - editor.resolution
       - editor.steps
       - editor.susie
@@ -120,7 +119,7 @@ stages:
       - tasks/editor.py
       - tasks/evaluate.py
     params:
-      - benchmarks   # which of them train the editor (benchmarks.*.trains_editor)
+      - editor.excluded_benchmarks   # whose triples it leaves out
       - goals.filter
       - seed
     outs:

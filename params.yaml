@@ -23,7 +23,6 @@ benchmarks:
     episodes_per_task: 200   # the recipe of docs/goal-reading.md's ladder and profiles/goal_hidden.yaml
     held_out_per_task: 12
     settings: [visual_matching]
-    trains_editor: false     # its instructions do not name the target, so the editor's goals cannot know it
     pretrain: {epochs: 10}   # 30 epochs made GIFT read its goal less (docs/goal-reading.md)
     finetune: {steps: 1500}  # chosen on the validation seeds (README, "Goal reading in the pipeline"): +5.2
                              # smallest GIFT-minus-twin gain over the backbones, against +1.0 at 500 steps
@@ -97,6 +96,7 @@ editor:
     lr: 1.0e-4
     text_dropout: 0.1
     image_dropout: 0.1
+  excluded_benchmarks: [metaworld_goal_hidden]   # not trained on: its instructions do not name the target
   susie:                     # IP2P-style editor trained on the same triples (the "susie" goal source)
     train_steps: 400
     batch_size: 16

@@ -107,9 +107,6 @@ class BenchmarkParams(Section):
     # twin share it, so they get the same budget)
     pretrain: BudgetOverride = BudgetOverride()
     finetune: BudgetOverride = BudgetOverride()
-    # whether its train triples are in the editor's training set: false where the instruction does not name
-    # the target (only the goal image does), as an instruction-only editor cannot learn such goals
-    trains_editor: bool = True
 
     @field_validator("demo_settings")
     @classmethod
@@ -212,6 +209,9 @@ class EditorParams(Section):
     pretrain: EditorPretrainParams
     lora: LoraParams
     susie: SusieParams
+    # benchmarks whose triples the editor (and the goal scorer) do not train on: those whose instructions do not
+    # name the target, as an instruction-only editor cannot learn their goals. A name not in the matrix is ignored.
+    excluded_benchmarks: list[str] = []
 
     @field_validator("resolution")
     @classmethod
@@ -311,8 +311,11 @@ class Params(Section):
                     check_registered(f"{name} task family", spec.task_families)
                 except ValueError as error:
                     raise ValueError(f"benchmarks.{name}.task_families: {error}") from None
-        if not any(spec.trains_editor for spec in self.benchmarks.values()):
-            raise ValueError("benchmarks: no benchmark has trains_editor: true, so the goal editor has no triples")
+        unknown = [b for b in self.editor.excluded_benchmarks if b not in BENCHMARKS]
+        if unknown:
+            raise ValueError(f"editor.excluded_benchmarks: unknown benchmark(s) {unknown}; valid: {sorted(BENCHMARKS)}")
+        if all(b in self.editor.excluded_benchmarks for b in self.benchmarks):
+            raise ValueError("editor.excluded_benchmarks: excludes every benchmark, so the goal editor has no triples")
         try:
             check_registered("backbone", list(self.backbones))
         except ValueError as error:

@@ -19,6 +19,7 @@ benchmarks:                      # replaces the default's
     finetune: {steps: 1500}      # validation, GIFT minus its twin, smallest over the backbones: +5.2 (500 steps: +1.0)
 editor:                          # trained but unused: an instruction-only editor cannot know a target that only
   pretrain: {vae_steps: 20, transformer_steps: 20}   # the goal image shows, so the goal sources are gt and degraded
+  excluded_benchmarks: []        # the one benchmark here; the default leaves it out of the editor's triples
   lora: {epochs: 1}
   susie: {train_steps: 20}
 goals:

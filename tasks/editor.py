@@ -24,8 +24,8 @@ def editor_base(params: Params) -> str:
 
 
 def editor_benchmarks(params: Params) -> list[str]:
-    """The benchmarks whose triples train the editor (`benchmarks.*.trains_editor`)."""
-    return [b for b, spec in params.benchmarks.items() if spec.trains_editor]
+    """The benchmarks whose triples train the editor: all but `editor.excluded_benchmarks`."""
+    return [b for b in params.benchmarks if b not in params.editor.excluded_benchmarks]
 
 
 def train_triples(params: Params) -> Triples:

@@ -94,11 +94,10 @@ def test_the_editor_trains_on_the_benchmarks_whose_instructions_name_the_goal():
 
     assert editor_benchmarks(load_params(ROOT / "params.yaml")) == ["tabletop", "metaworld"]
     assert editor_benchmarks(load_params(ROOT / "params.yaml", "goal_hidden")) == ["metaworld_goal_hidden"]
-    raw = copy.deepcopy(RAW)
-    for spec in raw["benchmarks"].values():
-        spec["trains_editor"] = False
-    with pytest.raises(ConfigError, match="no benchmark has trains_editor: true"):
-        validate_params(raw)
+    for excluded, error in ((list(RAW["benchmarks"]), "excludes every benchmark"),
+                            (["metaworld_goal_hiden"], r"unknown benchmark\(s\) \['metaworld_goal_hiden'\]")):
+        with pytest.raises(ConfigError, match=rf"editor\.excluded_benchmarks: {error}"):
+            validate_params(deep_merge(RAW, {"editor": {"excluded_benchmarks": excluded}}))
 
 
 def test_demo_looks_default_to_the_dataset_setting_and_shares_are_checked():
