@@ -97,10 +97,21 @@ def _limit_threads() -> None:
         sys.modules["torch"].set_num_threads(int(threads))
 
 
-def _exit_on_sigterm() -> None:
+def _exit_on_sigterm(stop_group_once_orphaned: bool = False) -> None:
     """SIGTERM (a killed `dvc repro`, a cancelled Prefect run) becomes SystemExit, so the exit handlers run:
-    multiprocessing's terminates the rollout workers instead of leaving them orphaned, MLflow ends the run."""
-    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    multiprocessing's terminates the rollout workers instead of leaving them orphaned, MLflow ends the run.
+    `stop_group_once_orphaned` (a stage): a SIGTERM that comes once the parent is gone (dvc killed: the kernel's
+    parent-death signal, tasks/lifetime.py) first goes to the rest of the process group too, the stage's own
+    subprocesses, which nothing else would stop (in the zygote its client's watcher kills the group instead)."""
+    parent = os.getppid()
+
+    def stop(signum, frame):
+        if stop_group_once_orphaned and os.getppid() != parent:
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            os.killpg(0, signal.SIGTERM)
+        sys.exit(128 + signum)
+
+    signal.signal(signal.SIGTERM, stop)
 
 
 @app.command("run-stage")
@@ -121,7 +132,7 @@ def run_stage(
     function = stage_function(name)
     params = _load(params_file, profile)
     _limit_threads()
-    _exit_on_sigterm()
+    _exit_on_sigterm(stop_group_once_orphaned=True)
     options = {k: v for k, v in dict(backbone=backbone, variant=variant, benchmark=benchmark, setting=setting,
                                      source=source, seed=seed, seeds=seeds).items() if v is not None}
     try:

@@ -349,10 +349,13 @@ def test_sigterm_to_gift_pipeline_leaves_nothing_and_ends_killed(api_url, sleepy
     assert all(c.state.is_final() and not c.state.is_completed() for c in children), [c.state for c in children]
 
 
-def test_sigkill_of_gift_pipeline_leaves_nothing(sleepy_repo, tmp_path):
+@pytest.mark.parametrize("zygote", ["on", "off"])
+def test_sigkill_of_gift_pipeline_leaves_nothing(sleepy_repo, tmp_path, zygote):
     """SIGKILL of `gift pipeline` alone (no handler runs): within 45 s nothing it started is left, its own
-    Prefect server included (about 12 s to stop)."""
-    env = pipeline_env(None, sleepy_repo, PREFECT_HOME=str(tmp_path / "prefect"))
+    Prefect server included (about 12 s to stop); also where the stages run in processes of their own (no
+    zygote: GIFT_ZYGOTE empty, or an environment the zygote's preloaded libraries would have read otherwise)."""
+    env = pipeline_env(None, sleepy_repo, PREFECT_HOME=str(tmp_path / "prefect"),
+                       **({"GIFT_ZYGOTE": ""} if zygote == "off" else {}))
     pipeline, family = start_sleepy_pipeline(sleepy_repo, env)
     try:
         assert any("prefect" in " ".join(p.cmdline()) and "server" in p.cmdline() for p in family)
