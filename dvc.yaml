@@ -151,8 +151,8 @@ stages:
         - goals
         - benchmarks
         - evaluate
-        - ablations.benchmark
-        - ablations.setting
+        - goal_quality.benchmark
+        - goal_quality.setting
         - dataset.image_size
       outs:
         - goals/index/${item}-${goals.seed}.json
@@ -184,8 +184,8 @@ stages:
         - goals
         - benchmarks
         - evaluate
-        - ablations.benchmark
-        - ablations.setting
+        - goal_quality.benchmark
+        - goal_quality.setting
         - dataset.image_size
       outs:
         - goals/index/${goals.seed_source}-${item}.json
@@ -196,12 +196,12 @@ stages:
   edit_quality:
     cmd: python -m tasks.cli run-stage edit_quality
     deps:
-      - data/split/${ablations.benchmark}
-      - data/datasets/${ablations.benchmark}
+      - data/split/${goal_quality.benchmark}
+      - data/datasets/${goal_quality.benchmark}
       - models/editor/lora
       - models/editor/susie
       - models/editor/scorer
-      - models/policies/${ablations.benchmark}/${ablations.backbone}-gift   # the functional column's reader
+      - models/policies/${goal_quality.benchmark}/${goal_quality.backbone}-gift   # the functional column's reader
       - gift_core/quality.py
       - gift_core/goal_info.py
       - gift_core/editor
@@ -224,8 +224,8 @@ stages:
     params:
       - editor
       - goals
-      - ablations.benchmark
-      - ablations.backbone
+      - goal_quality.benchmark
+      - goal_quality.backbone
       - seed
     outs:
       - reports/goal_grids
@@ -439,15 +439,15 @@ stages:
       outs:
         - metrics/evaluate/${ablations.backbone}-${item}-${ablations.benchmark}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
 
-  # goal-quality ablation: the GIFT policy fed goals from other sources
+  # goal-quality ablation: the GIFT policy fed goals from other sources (goal_quality: where the editor trains)
   evaluate_goal_source:
-    foreach: ${ablations.goal_sources}
+    foreach: ${goal_quality.sources}
     do:
       cmd: >-
-        python -m tasks.cli run-stage evaluate --backbone ${ablations.backbone} --variant gift
-        --benchmark ${ablations.benchmark} --setting ${ablations.setting} --source ${item} --seed ${goals.seed}
+        python -m tasks.cli run-stage evaluate --backbone ${goal_quality.backbone} --variant gift
+        --benchmark ${goal_quality.benchmark} --setting ${goal_quality.setting} --source ${item} --seed ${goals.seed}
       deps:
-        - models/policies/${ablations.benchmark}/${ablations.backbone}-gift
+        - models/policies/${goal_quality.benchmark}/${goal_quality.backbone}-gift
         - goals/index/${item}-${goals.seed}.json
         - gift_core/data
         - gift_core/encoders.py
@@ -461,21 +461,21 @@ stages:
       params:
         - evaluate.trials_per_task
         - evaluate.seed_offset
-        - benchmarks.${ablations.benchmark}.task_families
+        - benchmarks.${goal_quality.benchmark}.task_families
         - dataset.image_size
       outs:
-        - metrics/evaluate/${ablations.backbone}-gift-${ablations.benchmark}-${item}-${goals.seed}.json: {cache: false}
+        - metrics/evaluate/${goal_quality.backbone}-gift-${goal_quality.benchmark}-${item}-${goals.seed}.json: {cache: false}
 
   # editing-seed robustness: the GIFT policy with goals generated at other seeds
   evaluate_seed:
     foreach: ${goals.extra_seeds}
     do:
       cmd: >-
-        python -m tasks.cli run-stage evaluate --backbone ${ablations.backbone} --variant gift
-        --benchmark ${ablations.benchmark} --setting ${ablations.setting}
+        python -m tasks.cli run-stage evaluate --backbone ${goal_quality.backbone} --variant gift
+        --benchmark ${goal_quality.benchmark} --setting ${goal_quality.setting}
         --source ${goals.seed_source} --seed ${item}
       deps:
-        - models/policies/${ablations.benchmark}/${ablations.backbone}-gift
+        - models/policies/${goal_quality.benchmark}/${goal_quality.backbone}-gift
         - goals/index/${goals.seed_source}-${item}.json
         - gift_core/data
         - gift_core/encoders.py
@@ -489,10 +489,10 @@ stages:
       params:
         - evaluate.trials_per_task
         - evaluate.seed_offset
-        - benchmarks.${ablations.benchmark}.task_families
+        - benchmarks.${goal_quality.benchmark}.task_families
         - dataset.image_size
       outs:
-        - metrics/evaluate/${ablations.backbone}-gift-${ablations.benchmark}-${goals.seed_source}-${item}.json: {cache: false}
+        - metrics/evaluate/${goal_quality.backbone}-gift-${goal_quality.benchmark}-${goals.seed_source}-${item}.json: {cache: false}
 
   report:
     cmd: python -m tasks.cli run-stage report
@@ -511,6 +511,7 @@ stages:
       - benchmarks
       - evaluate
       - ablations
+      - goal_quality
       - goals
     outs:
       - reports/tables:
@@ -544,8 +545,8 @@ stages:
   videos:
     cmd: python -m tasks.cli run-stage videos
     deps:
-      - models/policies/${ablations.benchmark}/${ablations.backbone}-base
-      - models/policies/${ablations.benchmark}/${ablations.backbone}-gift
+      - models/policies/${goal_quality.benchmark}/${goal_quality.backbone}-base
+      - models/policies/${goal_quality.benchmark}/${goal_quality.backbone}-gift
       - goals/index   # every source's index: the main results' and the compared sources'
       - gift_core/data
       - gift_core/encoders.py
@@ -559,9 +560,9 @@ stages:
       - tasks/videos.py
     params:
       - videos
-      - ablations
+      - goal_quality
       - evaluate.seed_offset
-      - benchmarks.${ablations.benchmark}.task_families
+      - benchmarks.${goal_quality.benchmark}.task_families
       - dataset.image_size
     outs:
       - reports/videos:

@@ -133,19 +133,27 @@ evaluate:
   extra_goal_sources: [ours]         # GIFT with the editor's goals too, on every backbone/benchmark/setting
 
 # Ablations run on one backbone and setting, as in the paper; base / gift / ours come from the main results.
+# The injection and modality ablations run where GIFT reads its goal (the positive control: on the tabletop
+# the goal carries nothing the first frame lacks, README "Goal reading"); the goal sources are compared where
+# the editor trains. The ablation variants share the benchmark's fine-tune budget (benchmarks.<b>.finetune).
 ablations:
-  benchmark: tabletop
+  benchmark: metaworld_goal_hidden
   backbone: mini-cogact
   setting: visual_matching
   variants: [no_contrast, film, cross_attn, no_language]   # extra fine-tunes (injection and modality tables)
-  goal_sources: [degraded, susie, turbo, ours_filtered]    # the gift policy with other goals (goal-quality table;
-                                                           # ours comes from evaluate.extra_goal_sources)
 
-videos:                      # stage videos: base vs GIFT on the ablation backbone and benchmark
+goal_quality:                # goal-quality, edit-quality and editing-seed tables; the videos
+  benchmark: tabletop
+  backbone: mini-cogact
+  setting: visual_matching
+  sources: [degraded, susie, turbo, ours_filtered]   # the gift policy with other goals (ours comes from
+                                                     # evaluate.extra_goal_sources)
+
+videos:                      # stage videos: base vs GIFT on the goal-quality backbone and benchmark
   episodes_per_task: 1       # the first K evaluation seeds of every task (at most evaluate.trials_per_task)
   fps: 10
   # goal-dependent tasks (the goal shows which object): also GIFT with each other evaluated goal source
-  # (evaluate.extra_goal_sources, ablations.goal_sources) next to GIFT with evaluate.goal_source's goals
+  # (evaluate.extra_goal_sources, goal_quality.sources) next to GIFT with evaluate.goal_source's goals
   goal_source_tasks: [move_near, stack]
 
 tracking:

@@ -55,7 +55,7 @@ def row(name: str, summary: dict) -> str:
 
 def main() -> None:
     params = load_params()
-    benchmark, side = params.ablations.benchmark, params.editor.resolution
+    benchmark, side = params.goal_quality.benchmark, params.editor.resolution
     triples = load_triples(paths.split_dir(benchmark), "eval")
     palette = tabletop_palette()
     vae = load_pipeline(paths.editor_base_dir(), params.editor.dtype).vae

@@ -368,14 +368,16 @@ def _restore_signals(previous: dict) -> None:
 
 def ablation_targets(params: Params, family: str) -> list[str]:
     """The DVC targets behind one ablation table; base / gift / ours columns come with the main results."""
-    backbone, benchmark = params.ablations.backbone, params.ablations.benchmark
-    main = [f"evaluate@{backbone}-{policy}-{benchmark}" for policy in ("base", "gift")]
+    def main(section) -> list[str]:
+        return [f"evaluate@{section.backbone}-{policy}-{section.benchmark}" for policy in ("base", "gift")]
+
+    ab, quality = params.ablations, params.goal_quality
     families = {
-        "injection": main + [f"evaluate_ablation@{v}" for v in params.ablations.variants if v != "no_language"],
-        "modality": main + [f"evaluate_ablation@{v}" for v in params.ablations.variants if v == "no_language"],
-        "goal_quality": main[1:] + [f"evaluate_goal_source@{s}" for s in params.ablations.goal_sources]
-        + [f"evaluate_editor@{backbone}-{benchmark}-{s}" for s in params.evaluate.extra_goal_sources],
-        "seeds": main[1:] + [f"evaluate_seed@{s}" for s in params.goals.extra_seeds],
+        "injection": main(ab) + [f"evaluate_ablation@{v}" for v in ab.variants if v != "no_language"],
+        "modality": main(ab) + [f"evaluate_ablation@{v}" for v in ab.variants if v == "no_language"],
+        "goal_quality": main(quality)[1:] + [f"evaluate_goal_source@{s}" for s in quality.sources]
+        + [f"evaluate_editor@{quality.backbone}-{quality.benchmark}-{s}" for s in params.evaluate.extra_goal_sources],
+        "seeds": main(quality)[1:] + [f"evaluate_seed@{s}" for s in params.goals.extra_seeds],
     }
     if family not in families:
         raise ValueError(f"unknown ablation family {family!r}; valid: {sorted(families)}")

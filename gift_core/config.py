@@ -253,11 +253,21 @@ class EvaluateParams(Section):
 
 
 class AblationParams(Section):
-    benchmark: str = "tabletop"
+    """The injection and modality ablations: extra fine-tuned variants on one backbone, benchmark and setting."""
+    benchmark: str
     backbone: str
     setting: Setting = "visual_matching"
     variants: list[str]
-    goal_sources: list[GoalSource]
+
+
+class GoalQualityParams(Section):
+    """The goal-quality, edit-quality and editing-seed tables (and the videos): the GIFT policy of one
+    backbone, benchmark and setting fed goals from other sources. Apart from `ablations`, since the editor's
+    goals are measured where the editor trains, and the injection where the policy reads its goal."""
+    benchmark: str
+    backbone: str
+    setting: Setting = "visual_matching"
+    sources: list[GoalSource]
 
 
 class TrackingParams(Section):
@@ -271,10 +281,10 @@ class OrchestrationParams(Section):
 
 
 class VideoParams(Section):
-    """Rollout videos (stage videos): base vs GIFT side by side on the ablation backbone and benchmark."""
+    """Rollout videos (stage videos): base vs GIFT side by side on the goal-quality backbone and benchmark."""
     episodes_per_task: int = Field(1, ge=1, le=8)   # the first K evaluation seeds of every task
     fps: int = Field(10, ge=1, le=60)
-    # tasks that also get one video per other goal source next to the main one (where the ablation
+    # tasks that also get one video per other goal source next to the main one (where the goal-quality
     # benchmark has them; a name no benchmark knows fails)
     goal_source_tasks: list[str] = []
 
@@ -294,6 +304,7 @@ class Params(Section):
     goals: GoalParams
     evaluate: EvaluateParams
     ablations: AblationParams
+    goal_quality: GoalQualityParams
     tracking: TrackingParams
     orchestration: OrchestrationParams
     videos: VideoParams = VideoParams()
@@ -320,11 +331,19 @@ class Params(Section):
             check_registered("backbone", list(self.backbones))
         except ValueError as error:
             raise ValueError(f"backbones: {error}") from None
-        for key, names in (("evaluate.benchmarks", self.evaluate.benchmarks),
-                           ("ablations.benchmark", [self.ablations.benchmark])):
-            missing = [b for b in names if b not in self.benchmarks]
-            if missing:
-                raise ValueError(f"{key}: {missing} not defined under benchmarks ({sorted(self.benchmarks)})")
+        missing = [b for b in self.evaluate.benchmarks if b not in self.benchmarks]
+        if missing:
+            raise ValueError(f"evaluate.benchmarks: {missing} not defined under benchmarks ({sorted(self.benchmarks)})")
+        for key, section in (("ablations", self.ablations), ("goal_quality", self.goal_quality)):
+            # the tables' base and GIFT rows come from the main results there
+            if section.benchmark not in self.evaluate.benchmarks:
+                raise ValueError(f"{key}.benchmark: {section.benchmark!r} is not in evaluate.benchmarks "
+                                 f"{self.evaluate.benchmarks}")
+            if section.setting not in self.settings_of(section.benchmark):
+                raise ValueError(f"{key}.setting: {section.setting!r} is not a setting {section.benchmark!r} is "
+                                 f"evaluated in ({self.settings_of(section.benchmark)})")
+            if section.backbone not in self.backbones:
+                raise ValueError(f"{key}.backbone: {section.backbone!r} is not in backbones {self.backbones}")
         policies = {"base", *self.variants}
         for key, names, known in (
             ("finetune.variants", self.finetune.variants, self.variants),
@@ -334,22 +353,20 @@ class Params(Section):
             unknown = [n for n in names if n not in known]
             if unknown:
                 raise ValueError(f"{key}: unknown variant(s) {unknown}; defined: {sorted(known)}")
-        if self.evaluate.goal_source in self.ablations.goal_sources:
-            raise ValueError(f"ablations.goal_sources: {self.evaluate.goal_source!r} is already the main results' "
+        if self.evaluate.goal_source in self.goal_quality.sources:
+            raise ValueError(f"goal_quality.sources: {self.evaluate.goal_source!r} is already the main results' "
                              "goal source (evaluate.goal_source); listing it again would evaluate it twice")
         extra = self.evaluate.extra_goal_sources
-        clash = [s for s in extra if s == self.evaluate.goal_source or s in self.ablations.goal_sources]
+        clash = [s for s in extra if s == self.evaluate.goal_source or s in self.goal_quality.sources]
         if clash:
             raise ValueError(f"evaluate.extra_goal_sources: {clash} already evaluated (evaluate.goal_source or "
-                             "ablations.goal_sources); listing it again would evaluate it twice")
-        used = [self.evaluate.goal_source, *extra, *self.ablations.goal_sources]
+                             "goal_quality.sources); listing it again would evaluate it twice")
+        used = [self.evaluate.goal_source, *extra, *self.goal_quality.sources]
         if self.goals.extra_seeds:
             used.append(self.goals.seed_source)
         missing = [s for s in used if s not in self.goals.sources]
         if missing:
             raise ValueError(f"goals.sources: {missing} are evaluated but not generated")
-        if self.ablations.backbone not in self.backbones:
-            raise ValueError(f"ablations.backbone: {self.ablations.backbone!r} is not in backbones {self.backbones}")
         for backbone in self.finetune.lora:
             if backbone not in self.backbones or backbone in registered_names("mini family"):
                 raise ValueError(f"finetune.lora: {backbone!r} is not a lerobot backbone of backbones {self.backbones}")
@@ -364,7 +381,7 @@ class Params(Section):
                              f"{evaluation}..{evaluation + self.evaluate.trials_per_task - 1}")
         if self.editor.turbo_steps > self.editor.steps:
             raise ValueError("editor.turbo_steps: must not exceed editor.steps")
-        # a name any benchmark knows (a typo fails); those not in the ablation benchmark are not filmed
+        # a name any benchmark knows (a typo fails); those not in the goal-quality benchmark are not filmed
         known = {t for spec in self.benchmarks.values() for t in spec.task_families}
         known |= {t for kind in REGISTRIES if kind.endswith(" task family") for t in registered_names(kind)}
         unknown = [t for t in self.videos.goal_source_tasks if t not in known]

@@ -31,8 +31,8 @@ evaluate:
   extra_goal_sources: []
 ablations:
   benchmark: metaworld_goal_hidden
-  backbone: mini-cogact
-  setting: visual_matching
-  goal_sources: [degraded]
+goal_quality:
+  benchmark: metaworld_goal_hidden
+  sources: [degraded]
 videos:
   goal_source_tasks: [reach-v3, push-v3]

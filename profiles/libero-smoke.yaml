@@ -21,6 +21,8 @@ evaluate:
 ablations:
   benchmark: libero
   variants: []
-  goal_sources: []
+goal_quality:
+  benchmark: libero
+  sources: []
 videos:
   goal_source_tasks: []          # the default names tabletop tasks

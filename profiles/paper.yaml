@@ -37,7 +37,9 @@ evaluate:
   trials_per_task: 24
   workers: 8
 ablations:
-  goal_sources: [degraded, susie, turbo, gt]
+  benchmark: tabletop            # the paper's ablations run on SIMPLER
+goal_quality:
+  sources: [degraded, susie, turbo, gt]
 # Real VLAs (lerobot classes, hub weights; a GPU machine): SmolVLA, and pi0.5 as the paper's real-robot policy
 # (LoRA + GIFT on the third-person camera: finetune.lora above; lerobot_policy_gift gift_pi05).
 backbones: [mini-openvla, mini-cogact, mini-pi0, smolvla, pi05]

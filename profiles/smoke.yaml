@@ -21,8 +21,11 @@ evaluate:
   trials_per_task: 2
   workers: 2                    # two mapped goal / rollout shards, as the default runs them
 ablations:
+  benchmark: tabletop
   backbone: mini-cogact
   variants: [film]
-  goal_sources: []              # ours: evaluate.extra_goal_sources
+goal_quality:
+  backbone: mini-cogact
+  sources: []                   # ours: evaluate.extra_goal_sources
 videos:
   goal_source_tasks: [drawer]   # runs the per-source videos (GIFT with the editor's goals next to GT)

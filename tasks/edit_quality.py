@@ -16,13 +16,13 @@ from tasks.tracking import stage_run, write_metrics
 
 
 def goal_reader(params: Params, triples) -> GoalReader | None:
-    """The ablation backbone's GIFT policy on the held-out triples' episodes (the functional column); None for
+    """The goal-quality backbone's GIFT policy on the held-out triples' episodes (the functional column); None for
     a lerobot backbone (its goals are images read through its own processors, not gift_core.goal_info's)."""
     from gift_core.data.dataset import load_episodes
     from gift_core.features import encode_episodes
     from gift_core.policies import LEROBOT_BACKBONES, load_policy
 
-    benchmark, backbone = params.ablations.benchmark, params.ablations.backbone
+    benchmark, backbone = params.goal_quality.benchmark, params.goal_quality.backbone
     if backbone in LEROBOT_BACKBONES:
         return None
     episodes = load_episodes(paths.dataset_dir(benchmark), triples.episode_indices)
@@ -36,10 +36,10 @@ def goal_reader(params: Params, triples) -> GoalReader | None:
 def edit_quality(params: Params) -> dict:
     grid_dir = paths.REPORTS / "goal_grids"
     with stage_run(params, "edit_quality", "edit_quality"):
-        triples = load_triples(paths.split_dir(params.ablations.benchmark), "eval")
+        triples = load_triples(paths.split_dir(params.goal_quality.benchmark), "eval")
         context = source_context(params)
         sources = [build_source(name, context) for name in params.goals.sources]
-        results = measure_edit_quality(triples, sources, params.goals.seed, grid_dir, params.ablations.benchmark,
+        results = measure_edit_quality(triples, sources, params.goals.seed, grid_dir, params.goal_quality.benchmark,
                                        reader=goal_reader(params, triples))
         write_metrics(paths.metrics_path("edit_quality", "quality"), results)
         mlflow.log_artifacts(str(grid_dir), "goal_grids")

@@ -42,8 +42,9 @@ def load_evaluations(params: Params) -> report.Evaluations:
 
 
 def build_tables(params: Params, runs: dict) -> list[report.Table]:
-    seed, source, ab = params.goals.seed, params.evaluate.goal_source, params.ablations
+    seed, source, ab, quality = params.goals.seed, params.evaluate.goal_source, params.ablations, params.goal_quality
     tasks = params.benchmarks[ab.benchmark].task_families
+    quality_tasks = params.benchmarks[quality.benchmark].task_families
     tables = [report.main_results(runs, params.backbones, params.evaluate.policies, b, params.settings_of(b),
                                   params.benchmarks[b].task_families, source, seed)
               for b in params.evaluate.benchmarks]
@@ -51,11 +52,11 @@ def build_tables(params: Params, runs: dict) -> list[report.Table]:
         report.injection_ablation(runs, ab.backbone, ab.benchmark, ab.setting, tasks, source, seed),
         report.modality_ablation(runs, ab.backbone, ab.benchmark, ab.setting, tasks, source, seed,
                                  report.finetune_budget(params.finetune_of(ab.benchmark))),
-        report.goal_quality(runs, ab.backbone, ab.benchmark, ab.setting, tasks, seed),
-        report.seed_robustness(runs, ab.backbone, ab.benchmark, ab.setting, tasks, params.goals.seed_source,
-                               [seed, *params.goals.extra_seeds]),
+        report.goal_quality(runs, quality.backbone, quality.benchmark, quality.setting, quality_tasks, seed),
+        report.seed_robustness(runs, quality.backbone, quality.benchmark, quality.setting, quality_tasks,
+                               params.goals.seed_source, [seed, *params.goals.extra_seeds]),
         report.overhead(runs, _read_dir(paths.METRICS / "finetune"), _read_dir(paths.METRICS / "goals"),
-                        params.backbones, ab.benchmark, params.evaluate.settings[0], source, seed,
+                        params.backbones, quality.benchmark, params.evaluate.settings[0], source, seed,
                         params.goals.seed_source),
     ]
     goal_info = list(_read_dir(paths.METRICS / "goal_info").values())

@@ -18,14 +18,15 @@ VIDEOS = paths.REPORTS / "videos"
 
 
 def compared_sources(params: Params) -> list[str]:
-    """The other goal sources GIFT is evaluated with on the ablation benchmark and setting."""
-    return [*params.evaluate.extra_goal_sources, *params.ablations.goal_sources]
+    """The other goal sources GIFT is evaluated with on the goal-quality benchmark and setting."""
+    return [*params.evaluate.extra_goal_sources, *params.goal_quality.sources]
 
 
 @task(name="videos")
 def videos(params: Params) -> dict:
-    """On the ablation backbone and benchmark, in its setting, at the goal seed of the main results."""
-    backbone, benchmark, setting = params.ablations.backbone, params.ablations.benchmark, params.ablations.setting
+    """On the goal-quality backbone and benchmark, in its setting, at the goal seed of the main results."""
+    quality = params.goal_quality
+    backbone, benchmark, setting = quality.backbone, quality.benchmark, quality.setting
     main, seed = params.evaluate.goal_source, params.goals.seed
     tags = {"backbone": backbone, "benchmark": benchmark, "goal_source": main, "goal_seed": str(seed)}
     with stage_run(params, "videos", "videos", tags=tags,

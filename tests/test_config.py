@@ -50,9 +50,31 @@ def test_unknown_variant_reference_is_named():
 
 def test_extra_goal_sources_may_not_repeat_an_evaluated_source():
     for clash in ({"evaluate": {"extra_goal_sources": ["gt"]}},
-                  {"ablations": {"goal_sources": ["degraded", "ours"]}}):
+                  {"goal_quality": {"sources": ["degraded", "ours"]}}):
         with pytest.raises(ConfigError, match=r"evaluate\.extra_goal_sources: \['(gt|ours)'\] already evaluated"):
             validate_params(deep_merge(RAW, clash))
+
+
+def test_the_injection_ablations_and_the_goal_sources_run_on_their_own_benchmarks():
+    """The default runs the injection and modality variants where GIFT reads its goal, and compares the goal
+    sources where the editor trains (issue #21)."""
+    params = validate_params(RAW)
+    assert params.ablations.benchmark == "metaworld_goal_hidden"
+    assert params.goal_quality.benchmark == "tabletop" not in params.editor.excluded_benchmarks
+    assert params.ablations.benchmark in params.editor.excluded_benchmarks
+
+
+@pytest.mark.parametrize("overlay, message", [
+    ({"evaluate": {"benchmarks": ["tabletop", "metaworld_goal_hidden"]}, "ablations": {"benchmark": "metaworld"}},
+     r"ablations\.benchmark: 'metaworld' is not in evaluate\.benchmarks"),
+    ({"goal_quality": {"setting": "variant_aggregation", "benchmark": "metaworld"}},
+     r"goal_quality\.setting: 'variant_aggregation' is not a setting 'metaworld' is evaluated in"),
+    ({"goal_quality": {"backbone": "smolvla"}}, r"goal_quality\.backbone: 'smolvla' is not in backbones"),
+    ({"ablations": {"goal_sources": ["degraded"]}}, r"ablations\.goal_sources: unknown key"),   # moved to goal_quality
+])
+def test_an_ablation_section_off_the_matrix_is_named(overlay, message):
+    with pytest.raises(ConfigError, match=message):
+        validate_params(deep_merge(RAW, overlay))
 
 
 def test_unknown_profile_lists_known(tmp_path):
@@ -216,10 +238,10 @@ def test_lerobot_lora_is_validated_and_the_paper_profile_sets_pi05s():
             validate_params(deep_merge(RAW, {"finetune": {"lora": overlay}}))
 
 
-def test_the_videos_goal_dependent_tasks_need_not_be_in_the_ablation_benchmark():
-    """Moving the ablations to another benchmark keeps the default videos.goal_source_tasks valid (they are not
-    filmed there); a name that no benchmark knows still fails."""
-    raw = deep_merge(RAW, {"ablations": {"benchmark": "metaworld"}})
+def test_the_videos_goal_dependent_tasks_need_not_be_in_the_goal_quality_benchmark():
+    """Moving the goal-quality tables to another benchmark keeps the default videos.goal_source_tasks valid
+    (they are not filmed there); a name that no benchmark knows still fails."""
+    raw = deep_merge(RAW, {"goal_quality": {"benchmark": "metaworld"}})
     assert validate_params(raw).videos.goal_source_tasks == ["move_near", "stack"]
     raw["videos"]["goal_source_tasks"] = ["stakc"]
     with pytest.raises(ConfigError, match=r"videos\.goal_source_tasks: unknown task\(s\) \['stakc'\]"):

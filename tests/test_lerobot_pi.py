@@ -260,6 +260,7 @@ def test_gift_convert_command_and_the_backbone_names(base_dir, family, tmp_path)
     assert json.loads((tmp_path / "gift" / "config.json").read_text())["type"] == f"gift_{family}"
     assert LeRobotVLA.from_pretrained(tmp_path / "gift").config.lora_rank == 2
     raw = deep_merge(read_yaml(REPO / "params.yaml"), {"backbones": [family], "ablations": {"backbone": family},
+                                                       "goal_quality": {"backbone": family},
                                                        "backbone_init": {family: "lerobot/pi05_base"}})
     assert validate_params(raw).backbones == [family]
 

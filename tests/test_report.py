@@ -190,6 +190,7 @@ def test_every_row_reads_the_exact_run_of_the_current_stages(tmp_path, monkeypat
     raw = yaml.safe_load((ROOT / "params.yaml").read_text())
     raw["backbones"] = ["mini-cogact"]
     raw["evaluate"].update(benchmarks=["tabletop"], goal_source="ours", extra_goal_sources=[], trials_per_task=8)
+    raw["ablations"]["benchmark"] = "tabletop"
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
     (tmp_path / "dvc.yaml").write_text((ROOT / "dvc.yaml").read_text())
     Repo.init(str(tmp_path), no_scm=True).close()

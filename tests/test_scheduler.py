@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 from datetime import datetime
+from pathlib import Path
 
 import pytest
 
@@ -63,6 +64,28 @@ def test_deployment_runs_are_named_and_tagged_like_stage_runs():
     from flows.pipelines import gift_ablation, gift_pipeline
 
     assert callable(gift_pipeline.flow_run_name) and callable(gift_ablation.flow_run_name)
+
+
+def test_each_ablation_deployment_runs_stages_of_the_dvc_yaml_on_its_own_benchmark():
+    """`prefect deployment run gift-ablation/<family>` reruns DVC stages by name: on the default params, every
+    name it gives is a stage of dvc.yaml, the injection and modality stages run on `ablations.benchmark` and
+    the goal-quality and seed ones on `goal_quality.benchmark`."""
+    from dvc.repo import Repo
+
+    from flows.dvc_tasks import ablation_targets
+    from gift_core.config import load_params
+
+    root = Path(__file__).resolve().parent.parent
+    params = load_params(root / "params.yaml")
+    with Repo(str(root)) as repo:
+        commands = {stage.addressing: stage.cmd for stage in repo.index.stages}
+    for family, benchmark in (("injection", params.ablations.benchmark), ("modality", params.ablations.benchmark),
+                              ("goal_quality", params.goal_quality.benchmark),
+                              ("seeds", params.goal_quality.benchmark)):
+        targets = ablation_targets(params, family)
+        assert set(targets) <= set(commands), (family, set(targets) - set(commands))
+        assert all(f"--benchmark {benchmark}" in commands[t] for t in targets), family
+    assert params.ablations.benchmark != params.goal_quality.benchmark
 
 
 @pytest.mark.slow   # imports peft (torch, transformers) in a fresh process
