@@ -216,11 +216,18 @@ def _series(policy: str, source: str) -> str:
 def _variant_table(name: str, title: str, runs: dict, rows_spec: list[tuple[str, ...]], backbone: str,
                    benchmark: str, setting: str, tasks: list[str], source: str, seed: int,
                    first_columns: list[str]) -> Table:
-    rows, chart = [], {}
+    """One row per (policy, label, *extra) of `rows_spec`, then GIFT minus each other row, paired by seed."""
+    rows, chart, found = [], {}, {}
     for policy, label, *extra in rows_spec:
-        values = success_values(find_run(runs, backbone, policy, benchmark, setting, source, seed), setting, tasks)
+        found[label] = find_run(runs, backbone, policy, benchmark, setting, source, seed)
+        values = success_values(found[label], setting, tasks)
         rows.append([label, *extra, *map(cell, values)])
         _chart_row(chart, tasks + ["Avg."], "", label, values)
+    gift = next(label for policy, label, *_ in rows_spec if policy == "gift")
+    for policy, label, *extra in rows_spec:
+        if policy != "gift":
+            difference = difference_values(found[gift], found[label], setting, tasks)
+            rows.append([f"Δ {gift} − {label}", *("" for _ in extra), *(cell(v, signed=True) for v in difference)])
     return Table(name, title, [*first_columns, *tasks, "Avg."], rows, chart, note=INTERVAL_NOTE)
 
 

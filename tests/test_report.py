@@ -261,7 +261,34 @@ def test_modality_table_states_the_fine_tune_budget_it_ran(tmp_path):
         table = report.modality_ablation(runs, "mini-cogact", "tabletop", "visual_matching", TASKS, "gt", 42,
                                          report.finetune_budget(budget))
         assert table.header[1] == "Fine-tune"
-        assert [row[1] for row in table.rows] == ["--", shown, shown]
+        assert [row[1] for row in table.rows] == ["--", shown, shown, "", ""]   # then the two Δ rows
+
+
+def test_the_ablation_tables_pair_gift_against_each_row(tmp_path):
+    """The paper's rankings (ZeroConv vs FiLM vs cross-attention, contrast, language) are read from GIFT minus
+    each row, paired by seed, in the table itself; a row not run gives n/a."""
+    evaluate = tmp_path / "evaluate"
+    rates = {"base": RATES["base"], "gift": RATES["gift"], "film": {t: r - 0.2 for t, r in RATES["gift"].items()},
+             "no_contrast": RATES["gift"]}
+    for policy, rate in rates.items():
+        write_evaluation(evaluate, "mini-cogact", policy, "gt", rate, exact=True)
+    runs = report.load_evaluations(evaluate).runs
+    table = report.injection_ablation(runs, "mini-cogact", "tabletop", "visual_matching", TASKS, "gt", 42)
+    differences = {row[0]: row[1:] for row in table.rows if row[0].startswith("Δ")}
+    assert list(differences) == ["Δ GIFT − Base", "Δ GIFT − GIFT w/o semantic contrast", "Δ GIFT − GIFT w/ FiLM",
+                                 "Δ GIFT − GIFT w/ cross-attention"]
+    found = {p: runs[("mini-cogact", p, "tabletop", "visual_matching", "gt", 42)] for p in rates}
+    for label, policy in (("Δ GIFT − Base", "base"), ("Δ GIFT − GIFT w/ FiLM", "film")):
+        for value, group in zip(differences[label], [[t] for t in TASKS] + [TASKS]):
+            paired = stats.paired_outcomes([found["gift"]["episodes"], found[policy]["episodes"]], "visual_matching",
+                                           group)
+            assert value == stats.difference_interval(paired, 0, 1).percent(signed=True)
+    wins = {p: sum(e["success"] for e in found[p]["episodes"] if e["setting"] == "visual_matching") for p in rates}
+    assert float(differences["Δ GIFT − GIFT w/ FiLM"][-1].split()[0]) == round(
+        100 * (wins["gift"] - wins["film"]) / (24 * len(TASKS)), 1) > 15
+    assert differences["Δ GIFT − GIFT w/o semantic contrast"][-1].startswith("+0.0")
+    assert differences["Δ GIFT − GIFT w/ cross-attention"] == ["n/a"] * 5
+    assert set(table.chart["Avg."][""]) == {"Base", "GIFT w/o semantic contrast", "GIFT w/ FiLM", "GIFT"}
 
 
 def test_goal_quality_table_pairs_each_source_against_the_editors(tmp_path):
