@@ -232,7 +232,7 @@ def _variant_table(name: str, title: str, runs: dict, rows_spec: list[tuple[str,
 
 
 def injection_ablation(runs, backbone, benchmark, setting, tasks, source, seed) -> Table:
-    title = f"Injection ablation ({backbone}, {SETTING_NAMES[setting]}): success rate (%)"
+    title = f"Injection ablation ({backbone} on {benchmark}, {SETTING_NAMES[setting]}): success rate (%)"
     return _variant_table("ablation_injection", title, runs, INJECTION_ROWS, backbone, benchmark, setting,
                           tasks, source, seed, ["Method"])
 
@@ -246,7 +246,7 @@ def finetune_budget(finetune) -> str:
 
 def modality_ablation(runs, backbone, benchmark, setting, tasks, source, seed, budget: str) -> Table:
     """The paper's modality table; its Epochs column becomes the fine-tune's budget (`finetune_budget`)."""
-    title = f"Input-modality ablation ({backbone}, {SETTING_NAMES[setting]}): success rate (%)"
+    title = f"Input-modality ablation ({backbone} on {benchmark}, {SETTING_NAMES[setting]}): success rate (%)"
     rows = [(policy, label, "--" if policy == "base" else budget) for policy, label in MODALITY_ROWS]
     return _variant_table("ablation_modality", title, runs, rows, backbone, benchmark, setting,
                           tasks, source, seed, ["Modalities", "Fine-tune"])
@@ -268,7 +268,8 @@ def goal_quality(runs, backbone, benchmark, setting, tasks, seed) -> Table:
     """GIFT with each goal source, then each of GOAL_DIFFERENCES (paired by seed): what filtering the editor's
     candidates buys, and how far the editor's goals are from the GT upper bound."""
     found = {s: find_run(runs, backbone, "gift", benchmark, setting, s, seed) for s, _ in GOAL_COLUMNS}
-    title = f"GIFT success (%) under varying goal quality ({backbone}, {SETTING_NAMES[setting]}; injector fixed)"
+    title = (f"GIFT success (%) under varying goal quality ({backbone} on {benchmark}, {SETTING_NAMES[setting]}; "
+             "injector fixed)")
     labels = dict(GOAL_COLUMNS)
     differences = {f"{labels[a]} − {labels[b]}": difference_values(found[a], found[b], setting, tasks)
                    for a, b in GOAL_DIFFERENCES}
@@ -283,7 +284,8 @@ def seed_robustness(runs, backbone, benchmark, setting, tasks, source, seeds: li
     """Per seed the success with its interval; the spread over seeds is the population std (numpy ddof=0),
     the convention of the paper's ± values."""
     found = {f"Seed {s}": find_run(runs, backbone, "gift", benchmark, setting, source, s) for s in seeds}
-    title = f"Robustness to editing seeds ({backbone}, {SETTING_NAMES[setting]}, `{source}` goals): success (%)"
+    title = (f"Robustness to editing seeds ({backbone} on {benchmark}, {SETTING_NAMES[setting]}, `{source}` goals): "
+             "success (%)")
     table = _columns_table("seed_robustness", title, found, setting, tasks, "Task",
                            ("Mean ± Std (population, ddof=0)",))
     for row, task in zip(table.rows, tasks + ["Avg."]):

@@ -291,6 +291,19 @@ def test_the_ablation_tables_pair_gift_against_each_row(tmp_path):
     assert set(table.chart["Avg."][""]) == {"Base", "GIFT w/o semantic contrast", "GIFT w/ FiLM", "GIFT"}
 
 
+def test_every_ablation_table_names_its_benchmark(tmp_path):
+    """The injection / modality tables and the goal-quality / seed tables run on different benchmarks
+    (`ablations`, `goal_quality`), so each title says which."""
+    runs = report.load_evaluations(tmp_path).runs
+    tables = [report.injection_ablation(runs, "mini-cogact", "metaworld_goal_hidden", "visual_matching", TASKS, "gt", 42),
+              report.modality_ablation(runs, "mini-cogact", "metaworld_goal_hidden", "visual_matching", TASKS, "gt", 42,
+                                       "1500 steps"),
+              report.goal_quality(runs, "mini-cogact", "tabletop", "visual_matching", TASKS, 42),
+              report.seed_robustness(runs, "mini-cogact", "tabletop", "visual_matching", TASKS, "ours", [42, 22])]
+    assert ["on metaworld_goal_hidden" in t.title for t in tables] == [True, True, False, False]
+    assert ["on tabletop" in t.title for t in tables] == [False, False, True, True]
+
+
 def test_goal_quality_table_pairs_each_source_against_the_editors(tmp_path):
     """#22: `ours_filtered`'s effect against `ours`, and the GT goal's margin over `ours`, with paired intervals."""
     evaluate = tmp_path / "evaluate"
