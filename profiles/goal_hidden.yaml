@@ -4,8 +4,8 @@
 # Meta-World's. It is the paper's regime: a base that can do the motion, a failure that comes from not knowing
 # the goal, a goal image that carries it. Run: `make pipeline PROFILE=goal_hidden`, which merges this file into
 # params.yaml first, as DVC reads params.yaml (in its own clone: it shares the default matrix's output paths).
-# The default matrix holds the same benchmark and recipe beside the others; this profile runs it alone, with
-# the ablation rows on it. Recipe as docs/goal-reading.md's ladder
+# The default matrix holds the same benchmark, recipe and ablation rows beside the others; this profile runs it
+# alone, with the goal-quality rows (gt, degraded) on it too. Recipe as docs/goal-reading.md's ladder
 # (200 demos per task, 12 held out, a 10-epoch base). The fine-tune budget, shared by GIFT, its no-goal twin
 # and the ablations, was chosen on the validation seeds (README, "Goal reading in the pipeline").
 profile: goal_hidden
