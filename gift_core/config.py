@@ -252,21 +252,22 @@ class EvaluateParams(Section):
     extra_goal_sources: list[GoalSource] = []   # GIFT also evaluated with these goals on the full matrix
 
 
-class AblationParams(Section):
-    """The injection and modality ablations: extra fine-tuned variants on one backbone, benchmark and setting."""
+class TableScope(Section):
+    """The one backbone, benchmark and setting a family of ablation tables runs on."""
     benchmark: str
     backbone: str
     setting: Setting = "visual_matching"
+
+
+class AblationParams(TableScope):
+    """The injection and modality ablations: extra fine-tuned variants."""
     variants: list[str]
 
 
-class GoalQualityParams(Section):
-    """The goal-quality, edit-quality and editing-seed tables (and the videos): the GIFT policy of one
-    backbone, benchmark and setting fed goals from other sources. Apart from `ablations`, since the editor's
-    goals are measured where the editor trains, and the injection where the policy reads its goal."""
-    benchmark: str
-    backbone: str
-    setting: Setting = "visual_matching"
+class GoalQualityParams(TableScope):
+    """The goal-quality, edit-quality and editing-seed tables (and the videos): the GIFT policy fed goals from
+    other sources. Apart from `ablations`, since the editor's goals are measured where the editor trains, and the
+    injection where the policy reads its goal."""
     sources: list[GoalSource]
 
 
