@@ -387,15 +387,20 @@ def goal_information(results: list[dict]) -> Table:
     rows, chart = [], {}
     for r in results:
         for policy, e in r["policies"].items():
-            ratio = e["shuffled"] / e["true"] if e["true"] > 0 else float("nan")
+            interval = e.get("ratios", {}).get("shuffled_over_true")
+            if interval:
+                ratio = _interval_cell(interval, digits=3)
+            else:   # a result written before goal_info kept its intervals
+                ratio = f"{e['shuffled'] / e['true']:.3f}" if e["true"] > 0 else "n/a"
             rows.append([r["benchmark"], r["backbone"], policy, f"{e['true']:.4f}", f"{e['shuffled']:.4f}",
-                         f"{e['no_info']:.4f}", f"{ratio:.3f}", str(r["episodes"])])
+                         f"{e['no_info']:.4f}", ratio, str(r["episodes"])])
             group = chart.setdefault(f"{r['benchmark']} {policy}", {}).setdefault(r["backbone"], {})
             group.update({"true goal": e["true"], "shuffled goal": e["shuffled"], "no-info goal": e["no_info"]})
     metrics = "; ".join(dict.fromkeys(f"{r['backbone']}: {r['metric']}" for r in results))   # per family
     note = (f"Normalised L1 action error on the held-out split ({metrics}); "
             "one fixed noise seed for every goal condition, so the columns are paired. A policy that reads its "
-            "goal has true < shuffled.")
+            "goal has true < shuffled. Shuffled / true: frame-weighted, with its 95% bootstrap interval over "
+            "episodes (resampled within task).")
     return Table("goal_information", "Goal information: held-out action error with true / shuffled / no goal",
                  header, rows, chart, ylabel="normalised L1 action error", scale=1.0, note=note)
 

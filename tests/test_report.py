@@ -152,6 +152,16 @@ def test_goal_information_table():
     assert table.rows == [["tabletop", "mini-cogact", "gift", "0.0400", "0.0500", "0.0600", "1.250", "12"]]
 
 
+def test_the_goal_information_table_prints_the_ratio_interval():
+    """The shuffled / true ratio is read with its bootstrap interval over episodes (goal_info's `ratios`)."""
+    ratios = {"shuffled_over_true": {"estimate": 1.25, "low": 1.104, "high": 1.4}}
+    result = {"benchmark": "tabletop", "backbone": "mini-cogact", "episodes": 12, "metric": "normalised L1",
+              "policies": {"gift": {"true": 0.04, "shuffled": 0.05, "no_info": 0.06, "ratios": ratios}}}
+    table = report.goal_information([result])
+    assert table.rows[0][6] == "1.250 [1.104, 1.400]"
+    assert "95% bootstrap interval over episodes" in table.note
+
+
 def test_figures_have_intervals_and_svg(runs, tmp_path):
     table = report.main_results(runs, ["mini-cogact"], ["base", "gift", "baseline"], "tabletop", SETTINGS,
                                 TASKS, "gt", 42)
