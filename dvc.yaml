@@ -153,6 +153,9 @@ stages:
         - evaluate
         - goal_quality.benchmark
         - goal_quality.setting
+        - ablations.benchmark
+        - ablations.setting
+        - ablations.goal_sources
         - dataset.image_size
       outs:
         - goals/index/${item}-${goals.seed}.json
@@ -438,6 +441,33 @@ stages:
         - dataset.image_size
       outs:
         - metrics/evaluate/${ablations.backbone}-${item}-${ablations.benchmark}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
+
+  # goal sources where the ablations run: the GIFT policy there fed ablations.goal_sources' goals (degraded)
+  evaluate_ablation_goal_source:
+    foreach: ${ablations.goal_sources}
+    do:
+      cmd: >-
+        python -m tasks.cli run-stage evaluate --backbone ${ablations.backbone} --variant gift
+        --benchmark ${ablations.benchmark} --setting ${ablations.setting} --source ${item} --seed ${goals.seed}
+      deps:
+        - models/policies/${ablations.benchmark}/${ablations.backbone}-gift
+        - goals/index/${item}-${goals.seed}.json
+        - gift_core/data
+        - gift_core/encoders.py
+        - gift_core/evaluate.py
+        - gift_core/goals.py
+        - gift_core/injection.py
+        - gift_core/policies
+        - gift_core/sim
+        - lerobot_policy_gift
+        - tasks/evaluate.py
+      params:
+        - evaluate.trials_per_task
+        - evaluate.seed_offset
+        - benchmarks.${ablations.benchmark}.task_families
+        - dataset.image_size
+      outs:
+        - metrics/evaluate/${ablations.backbone}-gift-${ablations.benchmark}-${item}-${goals.seed}.json: {cache: false}
 
   # goal-quality ablation: the GIFT policy fed goals from other sources (goal_quality: where the editor trains)
   evaluate_goal_source:

@@ -141,6 +141,8 @@ ablations:
   backbone: mini-cogact
   setting: visual_matching
   variants: [no_contrast, film, cross_attn, no_language]   # extra fine-tunes (injection and modality tables)
+  goal_sources: [degraded]   # GIFT there with these goals too: beside gt, the goal-source rows where only the
+                             # goal image names the target (an instruction-only editor cannot know it)
 
 goal_quality:                # goal-quality, edit-quality and editing-seed tables; the videos
   benchmark: tabletop

@@ -371,12 +371,16 @@ def ablation_targets(params: Params, family: str) -> list[str]:
     def main(section) -> list[str]:
         return [f"evaluate@{section.backbone}-{policy}-{section.benchmark}" for policy in ("base", "gift")]
 
+    def editor(section) -> list[str]:
+        return [f"evaluate_editor@{section.backbone}-{section.benchmark}-{s}" for s in params.evaluate.extra_goal_sources]
+
     ab, quality = params.ablations, params.goal_quality
     families = {
         "injection": main(ab) + [f"evaluate_ablation@{v}" for v in ab.variants if v != "no_language"],
         "modality": main(ab) + [f"evaluate_ablation@{v}" for v in ab.variants if v == "no_language"],
-        "goal_quality": main(quality)[1:] + [f"evaluate_goal_source@{s}" for s in quality.sources]
-        + [f"evaluate_editor@{quality.backbone}-{quality.benchmark}-{s}" for s in params.evaluate.extra_goal_sources],
+        "goal_quality": main(quality)[1:] + [f"evaluate_goal_source@{s}" for s in quality.sources] + editor(quality)
+        + ((main(ab)[1:] + [f"evaluate_ablation_goal_source@{s}" for s in ab.goal_sources] + editor(ab))
+           if ab.goal_sources else []),
         "seeds": main(quality)[1:] + [f"evaluate_seed@{s}" for s in params.goals.extra_seeds],
     }
     if family not in families:

@@ -260,8 +260,10 @@ class TableScope(Section):
 
 
 class AblationParams(TableScope):
-    """The injection and modality ablations: extra fine-tuned variants."""
+    """The injection and modality ablations: extra fine-tuned variants; and the GIFT policy there fed goals from
+    sources that need no instruction-only editor (gt vs degraded where only the goal image names the target)."""
     variants: list[str]
+    goal_sources: list[GoalSource] = []
 
 
 class GoalQualityParams(TableScope):
@@ -362,10 +364,18 @@ class Params(Section):
         if clash:
             raise ValueError(f"evaluate.extra_goal_sources: {clash} already evaluated (evaluate.goal_source or "
                              "goal_quality.sources); listing it again would evaluate it twice")
-        used = [self.evaluate.goal_source, *extra, *self.goal_quality.sources]
+        ab, quality = self.ablations, self.goal_quality
+        same_scope = (ab.benchmark, ab.backbone, ab.setting) == (quality.benchmark, quality.backbone, quality.setting)
+        clash = [s for s in ab.goal_sources if s == self.evaluate.goal_source or s in extra
+                 or (same_scope and s in quality.sources)]
+        if clash:
+            raise ValueError(f"ablations.goal_sources: {clash} already evaluated there (evaluate.goal_source, "
+                             "evaluate.extra_goal_sources or goal_quality.sources on the same benchmark, backbone "
+                             "and setting); drop it from ablations.goal_sources")
+        used = [self.evaluate.goal_source, *extra, *quality.sources, *ab.goal_sources]
         if self.goals.extra_seeds:
             used.append(self.goals.seed_source)
-        missing = [s for s in used if s not in self.goals.sources]
+        missing = list(dict.fromkeys(s for s in used if s not in self.goals.sources))
         if missing:
             raise ValueError(f"goals.sources: {missing} are evaluated but not generated")
         for backbone in self.finetune.lora:
@@ -409,6 +419,17 @@ class Params(Section):
     def finetune_of(self, benchmark: str) -> FinetuneParams:
         """The finetune section with `benchmark`'s own budget keys applied."""
         return benchmark_spec(self, benchmark).finetune.applied_to(self.finetune)
+
+    def goal_scopes(self, source: str, seed: int) -> list[tuple[str, list[str]]]:
+        """The (benchmark, settings) whose evaluation episodes read `source`'s goals at `seed`: every benchmark
+        and setting for the main results' sources; else the goal-quality scope, and the ablation scope for
+        ablations.goal_sources."""
+        if source in (self.evaluate.goal_source, *self.evaluate.extra_goal_sources) and seed == self.goals.seed:
+            return [(b, self.settings_of(b)) for b in self.evaluate.benchmarks]
+        scopes = [(self.goal_quality.benchmark, [self.goal_quality.setting])]
+        if source in self.ablations.goal_sources and seed == self.goals.seed:
+            scopes.append((self.ablations.benchmark, [self.ablations.setting]))
+        return [(b, list(s)) for b, s in dict.fromkeys((b, tuple(s)) for b, s in scopes)]   # each once
 
     def seed_offset_of(self, seeds: str) -> int:
         """First seed of the `evaluation` (test) or `validation` range."""

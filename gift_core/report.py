@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import textwrap
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import matplotlib
@@ -264,20 +264,38 @@ def _columns_table(name: str, title: str, found: dict[str, dict | None], setting
     return Table(name, title, [first, *found, *extra], rows, chart, note=INTERVAL_NOTE)
 
 
-def goal_quality(runs, backbone, benchmark, setting, tasks, seed) -> Table:
-    """GIFT with each goal source, then each of GOAL_DIFFERENCES (paired by seed): what filtering the editor's
-    candidates buys, and how far the editor's goals are from the GT upper bound."""
-    found = {s: find_run(runs, backbone, "gift", benchmark, setting, s, seed) for s, _ in GOAL_COLUMNS}
+TARGET_GOALS_NOTE = (" Here only the goal image names the target: an editor that reads the first frame and the "
+                     "instruction cannot know it, so the goal sources are the GT goal and its degraded copy, beside "
+                     "the editor's goals of the main results.")
+
+
+def goal_quality(runs, backbone, benchmark, setting, tasks, seed, sources: list[str] | None = None,
+                 differences: list[tuple[str, str]] = GOAL_DIFFERENCES, name: str = "ablation_goal_quality",
+                 note: str = "") -> Table:
+    """GIFT with each goal source (`sources`, in GOAL_COLUMNS order; all by default), then each a − b of
+    `differences` (paired by seed): by default what filtering the editor's candidates buys, and how far the
+    editor's goals are from the GT upper bound."""
+    labels = dict(GOAL_COLUMNS)
+    found = {s: find_run(runs, backbone, "gift", benchmark, setting, s, seed) for s in labels
+             if sources is None or s in sources}
     title = (f"GIFT success (%) under varying goal quality ({backbone} on {benchmark}, {SETTING_NAMES[setting]}; "
              "injector fixed)")
-    labels = dict(GOAL_COLUMNS)
     differences = {f"{labels[a]} − {labels[b]}": difference_values(found[a], found[b], setting, tasks)
-                   for a, b in GOAL_DIFFERENCES}
-    table = _columns_table("ablation_goal_quality", title, {labels[s]: m for s, m in found.items()}, setting,
+                   for a, b in differences}
+    table = _columns_table(name, title, {labels[s]: m for s, m in found.items()}, setting,
                            tasks, "Task", tuple(differences))
     for i, row in enumerate(table.rows):
         row.extend(cell(values[i], signed=True) for values in differences.values())
-    return table
+    return replace(table, note=table.note + note)
+
+
+def target_goal_quality(runs, backbone, benchmark, setting, tasks, seed, sources: list[str]) -> Table:
+    """goal_quality where only the goal image names the target (ablations.goal_sources): GT and `sources`,
+    then GT minus each."""
+    others = [s for s, _ in GOAL_COLUMNS if s in sources and s != "gt"]
+    return goal_quality(runs, backbone, benchmark, setting, tasks, seed, sources=[*others, "gt"],
+                        differences=[("gt", s) for s in others], name=f"ablation_goal_quality_{benchmark}",
+                        note=TARGET_GOALS_NOTE)
 
 
 def seed_robustness(runs, backbone, benchmark, setting, tasks, source, seeds: list[int]) -> Table:

@@ -31,6 +31,7 @@ evaluate:
   extra_goal_sources: []
 ablations:
   benchmark: metaworld_goal_hidden
+  goal_sources: []               # degraded: goal_quality.sources, on the same benchmark
 goal_quality:
   benchmark: metaworld_goal_hidden
   sources: [degraded]

@@ -21,6 +21,7 @@ evaluate:
 ablations:
   benchmark: libero
   variants: []
+  goal_sources: []
 goal_quality:
   benchmark: libero
   sources: []

@@ -38,6 +38,7 @@ evaluate:
   workers: 8
 ablations:
   benchmark: tabletop            # the paper's ablations run on SIMPLER
+  goal_sources: []               # the goal sources: goal_quality, on the same benchmark
 goal_quality:
   sources: [degraded, susie, turbo, gt]
 # Real VLAs (lerobot classes, hub weights; a GPU machine): SmolVLA, and pi0.5 as the paper's real-robot policy

@@ -24,6 +24,7 @@ ablations:
   benchmark: tabletop
   backbone: mini-cogact
   variants: [film]
+  goal_sources: []
 goal_quality:
   backbone: mini-cogact
   sources: []                   # ours: evaluate.extra_goal_sources

@@ -11,3 +11,4 @@ evaluate:
   trials_per_task: 12
 ablations:
   benchmark: tabletop
+  goal_sources: []

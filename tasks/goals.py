@@ -58,14 +58,10 @@ def goal_scorer(params: Params) -> dict:
 
 
 def evaluation_specs(params: Params, source: str, seed: int, seeds: str = "evaluation") -> list:
-    """The episodes whose goals an evaluate stage will read: every benchmark and setting for the main
-    results' goals, the goal-quality benchmark and setting alone for its other sources and seeds.
-    `seeds`: the evaluation (test) range, or the validation range recipes are chosen on."""
-    main = source in (params.evaluate.goal_source, *params.evaluate.extra_goal_sources) and seed == params.goals.seed
-    benchmarks = params.evaluate.benchmarks if main else [params.goal_quality.benchmark]
-    return [spec for benchmark in benchmarks
-            for spec in eval_specs(benchmark, params.benchmarks[benchmark].task_families,
-                                   params.settings_of(benchmark) if main else [params.goal_quality.setting],
+    """The episodes whose goals an evaluate stage will read (Params.goal_scopes). `seeds`: the evaluation (test)
+    range, or the validation range recipes are chosen on."""
+    return [spec for benchmark, settings in params.goal_scopes(source, seed)
+            for spec in eval_specs(benchmark, params.benchmarks[benchmark].task_families, settings,
                                    params.evaluate.trials_per_task, params.seed_offset_of(seeds))]
 
 

@@ -53,6 +53,9 @@ def build_tables(params: Params, runs: dict) -> list[report.Table]:
         report.modality_ablation(runs, ab.backbone, ab.benchmark, ab.setting, tasks, source, seed,
                                  report.finetune_budget(params.finetune_of(ab.benchmark))),
         report.goal_quality(runs, quality.backbone, quality.benchmark, quality.setting, quality_tasks, seed),
+        *([report.target_goal_quality(runs, ab.backbone, ab.benchmark, ab.setting, tasks, seed,
+                                      [*ab.goal_sources, *params.evaluate.extra_goal_sources])]
+          if ab.goal_sources else []),
         report.seed_robustness(runs, quality.backbone, quality.benchmark, quality.setting, quality_tasks,
                                params.goals.seed_source, [seed, *params.goals.extra_seeds]),
         report.overhead(runs, _read_dir(paths.METRICS / "finetune"), _read_dir(paths.METRICS / "goals"),

@@ -64,13 +64,37 @@ def test_the_injection_ablations_and_the_goal_sources_run_on_their_own_benchmark
     assert params.ablations.benchmark in params.editor.excluded_benchmarks
 
 
+def test_the_ablation_benchmark_compares_gt_and_degraded_goals():
+    """Where only the goal image names the target, the goal-source rows are gt and degraded (issue #21, want 2)."""
+    params = validate_params(RAW)
+    assert params.ablations.goal_sources == ["degraded"]
+    assert "degraded" in params.goal_quality.sources   # the same source on the editor's benchmark too
+
+
+@pytest.mark.parametrize("overlay, message", [
+    ({"ablations": {"goal_sources": ["gt"]}}, r"ablations\.goal_sources: \['gt'\] already evaluated"),
+    ({"ablations": {"goal_sources": ["ours"]}}, r"ablations\.goal_sources: \['ours'\] already evaluated"),
+    ({"ablations": {"benchmark": "tabletop"}}, r"ablations\.goal_sources: \['degraded'\] already evaluated"),
+    ({"goals": {"sources": ["gt", "ours", "ours_filtered", "turbo", "susie"]}},
+     r"goals\.sources: \['degraded'\] are evaluated but not generated"),
+])
+def test_an_ablation_goal_source_evaluated_twice_or_never_generated_is_named(overlay, message):
+    with pytest.raises(ConfigError, match=message):
+        validate_params(deep_merge(RAW, overlay))
+
+
+def test_an_ablation_goal_source_may_repeat_a_goal_quality_source_on_another_benchmark():
+    params = validate_params(deep_merge(RAW, {"ablations": {"benchmark": "tabletop", "setting": "variant_aggregation"}}))
+    assert params.ablations.goal_sources == ["degraded"] and "degraded" in params.goal_quality.sources
+
+
 @pytest.mark.parametrize("overlay, message", [
     ({"evaluate": {"benchmarks": ["tabletop", "metaworld_goal_hidden"]}, "ablations": {"benchmark": "metaworld"}},
      r"ablations\.benchmark: 'metaworld' is not in evaluate\.benchmarks"),
     ({"goal_quality": {"setting": "variant_aggregation", "benchmark": "metaworld"}},
      r"goal_quality\.setting: 'variant_aggregation' is not a setting 'metaworld' is evaluated in"),
     ({"goal_quality": {"backbone": "smolvla"}}, r"goal_quality\.backbone: 'smolvla' is not in backbones"),
-    ({"ablations": {"goal_sources": ["degraded"]}}, r"ablations\.goal_sources: unknown key"),   # moved to goal_quality
+    ({"ablations": {"goal_source": ["degraded"]}}, r"ablations\.goal_source: unknown key"),
 ])
 def test_an_ablation_section_off_the_matrix_is_named(overlay, message):
     with pytest.raises(ConfigError, match=message):
@@ -290,3 +314,16 @@ def test_a_pipeline_accepts_a_profile_once_params_yaml_holds_it(tmp_path, monkey
     require_applied("goal_hidden", tmp_path / "params.yaml")
     with pytest.raises(ConfigError, match="use-profile smoke"):   # another profile is still refused
         require_applied("smoke", tmp_path / "params.yaml")
+
+
+def test_goal_scopes_name_the_episodes_each_goal_source_is_evaluated_on():
+    params = validate_params(RAW)
+    everywhere = [("tabletop", ["visual_matching", "variant_aggregation"]), ("metaworld", ["visual_matching"]),
+                  ("metaworld_goal_hidden", ["visual_matching"])]
+    assert params.goal_scopes("gt", 42) == params.goal_scopes("ours", 42) == everywhere
+    assert params.goal_scopes("ours", 22) == params.goal_scopes("susie", 42) == [("tabletop", ["visual_matching"])]
+    assert params.goal_scopes("degraded", 42) == [("tabletop", ["visual_matching"]),
+                                                 ("metaworld_goal_hidden", ["visual_matching"])]
+    same = validate_params(deep_merge(RAW, {"ablations": {"benchmark": "tabletop"},
+                                            "goal_quality": {"sources": ["susie"]}}))
+    assert same.goal_scopes("degraded", 42) == [("tabletop", ["visual_matching"])]   # once

@@ -70,7 +70,8 @@ def test_a_suite_is_a_benchmark_name_in_params(tmp_path):
     params = yaml.safe_load(Path("params.yaml").read_text())
     params["benchmarks"] = {"libero_10": {"task_families": ["some_task"], "episodes_per_task": 2}}
     params = deep_merge(params, {"evaluate": {"benchmarks": ["libero_10"], "settings": ["visual_matching"]},
-                                 "ablations": {"benchmark": "libero_10"}, "goal_quality": {"benchmark": "libero_10"}})
+                                 "ablations": {"benchmark": "libero_10", "goal_sources": []},
+                                 "goal_quality": {"benchmark": "libero_10"}})
     path = tmp_path / "params.yaml"
     path.write_text(yaml.safe_dump(params))
     assert list(load_params(path, None).benchmarks) == ["libero_10"]

@@ -24,23 +24,23 @@ OFFSET = 100000
 def write_evaluation(directory, backbone: str, policy: str, source: str, rates: dict[str, float],
                      trials: int = 24, seed: int = 42, benchmark: str = "tabletop", settings=SETTINGS,
                      episodes: bool = True, rng_seed: int = 0, seeds: str = "evaluation", offset: int = OFFSET,
-                     name: str | None = None, exact: bool = False) -> dict:
+                     name: str | None = None, exact: bool = False, tasks: list[str] = TASKS) -> dict:
     """An evaluate metrics file as tasks/evaluate.py writes it; trial i of a task succeeds when the seed's
     shared 'difficulty' u_i is below the rate (so policies are positively correlated across seeds).
     `exact`: u_i = (i + 0.5) / trials, so a rate r is exactly r x trials successes."""
-    shape = (len(settings), len(TASKS), trials)
+    shape = (len(settings), len(tasks), trials)
     difficulty = (np.broadcast_to((np.arange(trials) + 0.5) / trials, shape) if exact
                   else np.random.default_rng(rng_seed).random(shape))
     records, per_setting = [], {}
     for s, setting in enumerate(settings):
         success = {}
-        for t, task in enumerate(TASKS):
+        for t, task in enumerate(tasks):
             wins = difficulty[s, t] < rates[task]
             success[task] = float(wins.mean())
             records += [{"task": task, "setting": setting, "seed": offset + i, "success": bool(w), "length": 20}
                         for i, w in enumerate(wins)]
-        per_setting[setting] = {"episodes": trials * len(TASKS), "success": success,
-                                "episode_length": {t: 20.0 for t in TASKS},
+        per_setting[setting] = {"episodes": trials * len(tasks), "success": success,
+                                "episode_length": {t: 20.0 for t in tasks},
                                 "success_mean": float(np.mean(list(success.values()))), "mean_episode_length": 20.0,
                                 "step_latency_ms": 2.0 if policy == "base" else 2.5, "reset_latency_ms": 1.0,
                                 "episode_seconds": 1.0 if policy == "base" else 1.2}
@@ -200,7 +200,7 @@ def test_every_row_reads_the_exact_run_of_the_current_stages(tmp_path, monkeypat
     raw = yaml.safe_load((ROOT / "params.yaml").read_text())
     raw["backbones"] = ["mini-cogact"]
     raw["evaluate"].update(benchmarks=["tabletop"], goal_source="ours", extra_goal_sources=[], trials_per_task=8)
-    raw["ablations"]["benchmark"] = "tabletop"
+    raw["ablations"].update(benchmark="tabletop", goal_sources=[])
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
     (tmp_path / "dvc.yaml").write_text((ROOT / "dvc.yaml").read_text())
     Repo.init(str(tmp_path), no_scm=True).close()
@@ -312,6 +312,33 @@ def test_every_ablation_table_names_its_benchmark(tmp_path):
               report.seed_robustness(runs, "mini-cogact", "tabletop", "visual_matching", TASKS, "ours", [42, 22])]
     assert ["on metaworld_goal_hidden" in t.title for t in tables] == [True, True, False, False]
     assert ["on tabletop" in t.title for t in tables] == [False, False, True, True]
+
+
+def test_where_only_the_goal_image_names_the_target_gt_is_paired_against_each_source(tmp_path):
+    """#21 want 2: on the ablation benchmark the goal-source table holds the sources run there (gt, degraded and
+    the editor's main-results goals), with GT minus each, paired by seed; its note says why."""
+    from gift_core.config import load_params
+    from tasks.report import build_tables
+
+    evaluate = tmp_path / "evaluate"
+    tasks = ["reach-v3", "push-v3"]
+    for source, rate in (("gt", 0.7), ("degraded", 0.2), ("ours", 0.15), ("susie", 0.5)):
+        write_evaluation(evaluate, "mini-cogact", "gift", source, dict.fromkeys(tasks, rate),
+                         benchmark="metaworld_goal_hidden", settings=["visual_matching"], tasks=tasks)
+    runs = report.load_evaluations(evaluate).runs
+    params = load_params(ROOT / "params.yaml")
+    tables = {t.name: t for t in build_tables(params, runs)}
+    table = tables["ablation_goal_quality_metaworld_goal_hidden"]
+    assert "on metaworld_goal_hidden" in table.title and "instruction" in table.note
+    assert table.header == ["Task", "Degraded", "Ours", "GT Goal", "GT Goal − Degraded", "GT Goal − Ours"]
+    found = {s: runs[("mini-cogact", "gift", "metaworld_goal_hidden", "visual_matching", s, 42)]
+             for s in ("gt", "degraded", "ours")}
+    for column, source in ((-2, "degraded"), (-1, "ours")):
+        for row, group in zip(table.rows, [[t] for t in tasks] + [tasks]):
+            paired = stats.paired_outcomes([found["gt"]["episodes"], found[source]["episodes"]], "visual_matching",
+                                           group)
+            assert row[column] == stats.difference_interval(paired, 0, 1).percent(signed=True)
+    assert tables["ablation_goal_quality"].header[1:7] == [label for _, label in report.GOAL_COLUMNS]
 
 
 def test_goal_quality_table_pairs_each_source_against_the_editors(tmp_path):

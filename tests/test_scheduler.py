@@ -68,8 +68,8 @@ def test_deployment_runs_are_named_and_tagged_like_stage_runs():
 
 def test_each_ablation_deployment_runs_stages_of_the_dvc_yaml_on_its_own_benchmark():
     """`prefect deployment run gift-ablation/<family>` reruns DVC stages by name: on the default params, every
-    name it gives is a stage of dvc.yaml, the injection and modality stages run on `ablations.benchmark` and
-    the goal-quality and seed ones on `goal_quality.benchmark`."""
+    name it gives is a stage of dvc.yaml, the injection and modality stages run on `ablations.benchmark`, the
+    seed ones on `goal_quality.benchmark` and the goal-quality ones on both (ablations.goal_sources)."""
     from dvc.repo import Repo
 
     from flows.dvc_tasks import ablation_targets
@@ -79,13 +79,15 @@ def test_each_ablation_deployment_runs_stages_of_the_dvc_yaml_on_its_own_benchma
     params = load_params(root / "params.yaml")
     with Repo(str(root)) as repo:
         commands = {stage.addressing: stage.cmd for stage in repo.index.stages}
-    for family, benchmark in (("injection", params.ablations.benchmark), ("modality", params.ablations.benchmark),
-                              ("goal_quality", params.goal_quality.benchmark),
-                              ("seeds", params.goal_quality.benchmark)):
+    ab, quality = params.ablations.benchmark, params.goal_quality.benchmark
+    for family, benchmarks in (("injection", {ab}), ("modality", {ab}), ("goal_quality", {quality, ab}),
+                               ("seeds", {quality})):
         targets = ablation_targets(params, family)
         assert set(targets) <= set(commands), (family, set(targets) - set(commands))
-        assert all(f"--benchmark {benchmark}" in commands[t] for t in targets), family
-    assert params.ablations.benchmark != params.goal_quality.benchmark
+        ran = {b for t in targets for b in (ab, quality) if f"--benchmark {b} " in commands[t] + " "}
+        assert ran == benchmarks, (family, ran)
+    assert ab != quality
+    assert "evaluate_ablation_goal_source@degraded" in ablation_targets(params, "goal_quality")
 
 
 @pytest.mark.slow   # imports peft (torch, transformers) in a fresh process
