@@ -489,15 +489,18 @@ GOAL_TASK_GROUPS = {"goal_specified": ("place_at_goal",),
                     "goal_dependent": ("move_near", "stack", "reach-v3", "push-v3")}
 
 
-def goal_information_summary(result: dict) -> dict:
-    """Shuffled / true held-out action error of one goal_info policy result, with its 95% bootstrap interval
-    over episodes, for all its tasks and for each GOAL_TASK_GROUPS group it holds:
+def goal_information_summary(result: dict, benchmark: str) -> dict:
+    """Shuffled / true held-out action error of one goal_info policy result on `benchmark`, with its 95%
+    bootstrap interval over episodes, for all its tasks and for each GOAL_TASK_GROUPS group it holds (on a
+    GOAL_SPECIFIED_BENCHMARKS benchmark every task is goal-specified):
     {"all": {"estimate", "low", "high", "episodes"}, "goal_specified": ...}."""
+    from gift_core.sim.registry import GOAL_SPECIFIED_BENCHMARKS
     from gift_core.stats import ratio_interval
 
     tasks = result["episode_tasks"]
     shuffled, true = np.asarray(result["episode_errors"]["shuffled"]), np.asarray(result["episode_errors"]["true"])
-    groups = {"all": tasks, **GOAL_TASK_GROUPS}
+    groups = {"all": tasks, **({"goal_specified": tasks} if benchmark in GOAL_SPECIFIED_BENCHMARKS
+                               else GOAL_TASK_GROUPS)}
     out = {}
     for group, members in groups.items():
         keep = [i for i, t in enumerate(tasks) if t in members]

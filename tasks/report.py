@@ -87,8 +87,9 @@ def write_summary(params: Params, runs: dict) -> list[Path]:
                        for policy in params.evaluate.policies}
             info = paths.metrics_path("goal_info", f"{benchmark}-{backbone}")
             if info.exists():   # shuffled / true held-out action error, per goal-using policy and task group
-                summary["goal_information"] = {policy: report.goal_information_summary(result) for policy, result
-                                               in json.loads(info.read_text())["policies"].items()
+                policies = json.loads(info.read_text())["policies"]
+                summary["goal_information"] = {policy: report.goal_information_summary(result, benchmark)
+                                               for policy, result in policies.items()
                                                if "episode_errors" in result}
             path = SUMMARY / f"{benchmark}-{backbone}.json"
             write_file(path, json.dumps(summary, indent=1, sort_keys=True) + "\n")

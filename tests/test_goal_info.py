@@ -107,7 +107,21 @@ def test_goal_information_summary_by_task_group():
     shuffled = torch.tensor([3.0, 3, 3, 3, 1.5, 1.5, 1.5, 1.5, 1, 1, 1, 1])
     errors = {"true": torch.ones(12), "shuffled": shuffled, "no_info": torch.ones(12)}
     result = goal_info._summary(errors, {}, owner, tasks, goal_info.shuffled_partners(tasks), "m")
-    summary = goal_information_summary(result)
+    summary = goal_information_summary(result, "tabletop")
     assert summary["goal_specified"] == {"estimate": 3.0, "low": 3.0, "high": 3.0, "episodes": 2}
     assert summary["goal_dependent"]["estimate"] == 1.5 and summary["all"]["episodes"] == 6
     assert summary["all"]["estimate"] == pytest.approx(11 / 6, abs=1e-4)
+
+
+def test_on_a_goal_specified_benchmark_every_task_is_goal_specified():
+    """On metaworld_goal_hidden only the goal image names the target, so its reach-v3 / push-v3 are #21's
+    goal-specified family, not the goal-dependent tasks of visible-target Meta-World."""
+    from gift_core.report import goal_information_summary
+
+    tasks = ["reach-v3"] * 2 + ["push-v3"] * 2
+    owner = torch.arange(4).repeat_interleave(2)
+    errors = {"true": torch.ones(8), "shuffled": torch.full((8,), 2.0), "no_info": torch.ones(8)}
+    result = goal_info._summary(errors, {}, owner, tasks, goal_info.shuffled_partners(tasks), "m")
+    hidden = goal_information_summary(result, "metaworld_goal_hidden")
+    assert set(hidden) == {"all", "goal_specified"} and hidden["goal_specified"]["episodes"] == 4
+    assert set(goal_information_summary(result, "metaworld")) == {"all", "goal_dependent"}
