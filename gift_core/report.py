@@ -487,6 +487,8 @@ def _wrap(text: str, width: int) -> str:
 # instruction leaves it open (which object moves, where the drawn target is) so a goal image shows it.
 GOAL_TASK_GROUPS = {"goal_specified": ("place_at_goal",),
                     "goal_dependent": ("move_near", "stack", "reach-v3", "push-v3")}
+# benchmarks where only the goal image names every task's target: all their tasks are goal-specified
+GOAL_SPECIFIED_BENCHMARKS = frozenset({"metaworld_goal_hidden"})
 
 
 def goal_information_summary(result: dict, benchmark: str) -> dict:
@@ -494,7 +496,6 @@ def goal_information_summary(result: dict, benchmark: str) -> dict:
     bootstrap interval over episodes, for all its tasks and for each GOAL_TASK_GROUPS group it holds (on a
     GOAL_SPECIFIED_BENCHMARKS benchmark every task is goal-specified):
     {"all": {"estimate", "low", "high", "episodes"}, "goal_specified": ...}."""
-    from gift_core.sim.registry import GOAL_SPECIFIED_BENCHMARKS
     from gift_core.stats import ratio_interval
 
     tasks = result["episode_tasks"]

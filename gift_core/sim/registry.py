@@ -17,8 +17,6 @@ BENCHMARKS: dict[str, tuple[str, dict]] = {
     # the suites of gift_core.sim.libero.SUITES, named here without importing it (a test keeps them equal)
     **{suite: (LIBERO, {"suite": suite}) for suite in ("libero_spatial", "libero_object", "libero_goal", "libero_10")},
 }
-# benchmarks where only the goal image names every task's target (issue #21's goal-specified family)
-GOAL_SPECIFIED_BENCHMARKS = frozenset({"metaworld_goal_hidden"})
 
 
 def get_benchmark(name: str) -> Benchmark:
