@@ -32,6 +32,8 @@ MODALITY_ROWS = [("base", "V + L"), ("gift", "V + L + G"), ("no_language", "V + 
 GOAL_COLUMNS = [("degraded", "Degraded"), ("susie", "SuSIE"), ("turbo", "Turbo"), ("ours", "Ours"),
                 ("ours_filtered", "Ours (filtered)"), ("gt", "GT Goal")]
 GOAL_DIFFERENCES = [("ours_filtered", "ours"), ("gt", "ours")]   # (a, b): the goal-quality table's a − b columns
+# benchmarks where only the goal image names every task's target: all their tasks are goal-specified
+GOAL_SPECIFIED_BENCHMARKS = frozenset({"metaworld_goal_hidden"})
 
 
 Value = Interval | float | None   # a bar: with a 95% interval, a plain number, or missing
@@ -290,12 +292,12 @@ def goal_quality(runs, backbone, benchmark, setting, tasks, seed, sources: list[
 
 
 def target_goal_quality(runs, backbone, benchmark, setting, tasks, seed, sources: list[str]) -> Table:
-    """goal_quality where only the goal image names the target (ablations.goal_sources): GT and `sources`,
-    then GT minus each."""
+    """goal_quality where the ablations run (ablations.goal_sources): GT and `sources`, then GT minus each;
+    on a GOAL_SPECIFIED_BENCHMARKS benchmark its note says why those are the sources."""
     others = [s for s, _ in GOAL_COLUMNS if s in sources and s != "gt"]
     return goal_quality(runs, backbone, benchmark, setting, tasks, seed, sources=[*others, "gt"],
                         differences=[("gt", s) for s in others], name=f"ablation_goal_quality_{benchmark}",
-                        note=TARGET_GOALS_NOTE)
+                        note=TARGET_GOALS_NOTE if benchmark in GOAL_SPECIFIED_BENCHMARKS else "")
 
 
 def seed_robustness(runs, backbone, benchmark, setting, tasks, source, seeds: list[int]) -> Table:
@@ -487,8 +489,6 @@ def _wrap(text: str, width: int) -> str:
 # instruction leaves it open (which object moves, where the drawn target is) so a goal image shows it.
 GOAL_TASK_GROUPS = {"goal_specified": ("place_at_goal",),
                     "goal_dependent": ("move_near", "stack", "reach-v3", "push-v3")}
-# benchmarks where only the goal image names every task's target: all their tasks are goal-specified
-GOAL_SPECIFIED_BENCHMARKS = frozenset({"metaworld_goal_hidden"})
 
 
 def goal_information_summary(result: dict, benchmark: str) -> dict:

@@ -339,6 +339,9 @@ def test_where_only_the_goal_image_names_the_target_gt_is_paired_against_each_so
                                            group)
             assert row[column] == stats.difference_interval(paired, 0, 1).percent(signed=True)
     assert tables["ablation_goal_quality"].header[1:7] == [label for _, label in report.GOAL_COLUMNS]
+    # where the first frame or the instruction can name the target, the note does not say it cannot
+    elsewhere = report.target_goal_quality(runs, "mini-cogact", "tabletop", "visual_matching", TASKS, 42, ["degraded"])
+    assert "instruction" not in elsewhere.note
 
 
 def test_goal_quality_table_pairs_each_source_against_the_editors(tmp_path):
