@@ -59,7 +59,7 @@ def build_tables(params: Params, runs: dict) -> list[report.Table]:
         report.seed_robustness(runs, quality.backbone, quality.benchmark, quality.setting, quality_tasks,
                                params.goals.seed_source, [seed, *params.goals.extra_seeds]),
         report.overhead(runs, _read_dir(paths.METRICS / "finetune"), _read_dir(paths.METRICS / "goals"),
-                        params.backbones, quality.benchmark, params.evaluate.settings[0], source, seed,
+                        params.backbones, quality.benchmark, quality.setting, source, seed,
                         params.goals.seed_source),
     ]
     goal_info = list(_read_dir(paths.METRICS / "goal_info").values())
