@@ -426,10 +426,12 @@ class Params(Section):
         ablations.goal_sources."""
         if source in (self.evaluate.goal_source, *self.evaluate.extra_goal_sources) and seed == self.goals.seed:
             return [(b, self.settings_of(b)) for b in self.evaluate.benchmarks]
-        scopes = [(self.goal_quality.benchmark, [self.goal_quality.setting])]
-        if source in self.ablations.goal_sources and seed == self.goals.seed:
-            scopes.append((self.ablations.benchmark, [self.ablations.setting]))
-        return [(b, list(s)) for b, s in dict.fromkeys((b, tuple(s)) for b, s in scopes)]   # each once
+        quality, ablation = self.goal_quality, self.ablations
+        scopes = [(quality.benchmark, [quality.setting])]
+        if (source in ablation.goal_sources and seed == self.goals.seed
+                and (ablation.benchmark, ablation.setting) != (quality.benchmark, quality.setting)):
+            scopes.append((ablation.benchmark, [ablation.setting]))
+        return scopes
 
     def seed_offset_of(self, seeds: str) -> int:
         """First seed of the `evaluation` (test) or `validation` range."""
