@@ -491,6 +491,56 @@ GOAL_TASK_GROUPS = {"goal_specified": ("place_at_goal",),
                     "goal_dependent": ("move_near", "stack", "reach-v3", "push-v3")}
 
 
+def goal_dependent_average(results: list[dict]) -> dict:
+    """Per backbone and goal-using policy: shuffled / true held-out action error averaged over the
+    goal-dependent tasks of every benchmark that holds them (not a GOAL_SPECIFIED_BENCHMARKS one), each task
+    once, with its 95% bootstrap interval over episodes (stats.mean_ratio_interval); `results` are goal_info
+    metrics files. Issue #21's 1.10 is set on this average over move_near, stack, reach-v3 and push-v3.
+    {backbone: {policy: {"estimate", "low", "high", "episodes", "tasks": ["tabletop/move_near", ...]}}}."""
+    from gift_core.stats import mean_ratio_interval
+
+    pooled: dict = {}
+    for r in results:
+        if r["benchmark"] in GOAL_SPECIFIED_BENCHMARKS:
+            continue
+        for policy, e in r["policies"].items():
+            if "episode_errors" not in e:
+                continue
+            part = pooled.setdefault(r["backbone"], {}).setdefault(policy, {"shuffled": [], "true": [], "tasks": []})
+            for task, shuffled, true in zip(e["episode_tasks"], e["episode_errors"]["shuffled"],
+                                            e["episode_errors"]["true"]):
+                if task in GOAL_TASK_GROUPS["goal_dependent"]:
+                    part["shuffled"].append(shuffled)
+                    part["true"].append(true)
+                    part["tasks"].append(f"{r['benchmark']}/{task}")
+    out: dict = {}
+    for backbone, policies in pooled.items():
+        for policy, part in policies.items():
+            if part["tasks"]:
+                interval = mean_ratio_interval(part["shuffled"], part["true"], part["tasks"])
+                out.setdefault(backbone, {})[policy] = {
+                    "estimate": round(interval.estimate, 4), "low": round(interval.low, 4),
+                    "high": round(interval.high, 4), "episodes": len(part["tasks"]),
+                    "tasks": sorted(set(part["tasks"]))}
+    return out
+
+
+def goal_dependent_table(average: dict) -> Table:
+    """goal_dependent_average as a table: one row per backbone and policy."""
+    rows = [[backbone, policy, ", ".join(v["tasks"]), _interval_cell(v, digits=3), str(v["episodes"])]
+            for backbone, policies in average.items() for policy, v in policies.items()]
+    chart = {"goal-dependent tasks": {backbone: {policy: Interval(v["estimate"], v["low"], v["high"])
+                                                 for policy, v in policies.items()}
+                                      for backbone, policies in average.items()}}
+    note = ("Shuffled / true held-out action error of each goal-dependent task (the instruction leaves open which "
+            "object or where; a goal image shows it), averaged over those tasks, each once, with its 95% bootstrap "
+            "interval over episodes (resampled within task). 1.0: the goal is ignored.")
+    return Table("goal_information_goal_dependent",
+                 "Goal information on the goal-dependent tasks, averaged over benchmarks", ["Backbone", "Policy",
+                 "Tasks", "Mean shuffled / true", "Episodes"], rows, chart, ylabel="shuffled / true", scale=1.0,
+                 note=note)
+
+
 def goal_information_summary(result: dict, benchmark: str) -> dict:
     """Shuffled / true held-out action error of one goal_info policy result on `benchmark`, with its 95%
     bootstrap interval over episodes, for all its tasks and for each GOAL_TASK_GROUPS group it holds (on a

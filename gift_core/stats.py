@@ -138,19 +138,38 @@ def trials_needed(p_base: float, effect: float, correlation: float, tasks: int =
     return math.ceil((Z95 + power_z) ** 2 * var_d / (tasks * effect * effect))
 
 
+def _stratum_sums(numerator: np.ndarray, denominator: np.ndarray, strata: list[str], resamples: int,
+                  seed: int) -> list[tuple[str, float, float, np.ndarray, np.ndarray]]:
+    """Per stratum: its numerator and denominator sums, and those of `resamples` bootstrap resamples of its
+    units (one resample drawn for both sums, so the pairing holds)."""
+    numerator, denominator = np.asarray(numerator, float), np.asarray(denominator, float)
+    if numerator.shape != denominator.shape or len(numerator) != len(strata) or not len(strata):
+        raise ValueError(f"ratio interval: {numerator.shape}, {denominator.shape} and {len(strata)} strata differ")
+    rng = np.random.default_rng(seed)
+    sums = []
+    for stratum in sorted(set(strata)):
+        members = np.flatnonzero(np.asarray(strata) == stratum)
+        picked = members[rng.integers(0, len(members), size=(resamples, len(members)))]
+        sums.append((stratum, numerator[members].sum(), denominator[members].sum(),
+                     numerator[picked].sum(axis=1), denominator[picked].sum(axis=1)))
+    return sums
+
+
 def ratio_interval(numerator: np.ndarray, denominator: np.ndarray, strata: list[str],
                    resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED) -> Interval:
     """sum(numerator) / sum(denominator) over units (episodes), with a 95% bootstrap interval that resamples
     units within each stratum (task) and applies one resample to both sums, so the pairing holds. The goal-
     information ratio: per-episode summed errors with the shuffled goal over those with the true goal."""
-    numerator, denominator = np.asarray(numerator, float), np.asarray(denominator, float)
-    if numerator.shape != denominator.shape or len(numerator) != len(strata) or not len(strata):
-        raise ValueError(f"ratio_interval: {numerator.shape}, {denominator.shape} and {len(strata)} strata differ")
-    rng = np.random.default_rng(seed)
-    top, bottom = np.zeros(resamples), np.zeros(resamples)
-    for stratum in sorted(set(strata)):
-        members = np.flatnonzero(np.asarray(strata) == stratum)
-        picked = members[rng.integers(0, len(members), size=(resamples, len(members)))]
-        top += numerator[picked].sum(axis=1)
-        bottom += denominator[picked].sum(axis=1)
-    return percentile_interval(numerator.sum() / denominator.sum(), top / bottom)
+    sums = _stratum_sums(numerator, denominator, strata, resamples, seed)
+    top, bottom = sum(s[3] for s in sums), sum(s[4] for s in sums)
+    return percentile_interval(sum(s[1] for s in sums) / sum(s[2] for s in sums), top / bottom)
+
+
+def mean_ratio_interval(numerator: np.ndarray, denominator: np.ndarray, strata: list[str],
+                        resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED) -> Interval:
+    """The mean over strata (tasks) of each stratum's sum(numerator) / sum(denominator), with the same
+    stratified bootstrap as ratio_interval. Each task counts once, whatever its episodes' lengths and its
+    benchmark's error scale: the goal-information ratio averaged over tasks of several benchmarks."""
+    sums = _stratum_sums(numerator, denominator, strata, resamples, seed)
+    estimate = float(np.mean([s[1] / s[2] for s in sums]))
+    return percentile_interval(estimate, np.mean([s[3] / s[4] for s in sums], axis=0))

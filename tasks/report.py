@@ -65,6 +65,8 @@ def build_tables(params: Params, runs: dict) -> list[report.Table]:
     goal_info = list(_read_dir(paths.METRICS / "goal_info").values())
     if goal_info:
         tables.append(report.goal_information(goal_info))
+        if average := report.goal_dependent_average(goal_info):
+            tables.append(report.goal_dependent_table(average))
     quality = paths.METRICS / "edit_quality" / "quality.json"
     if quality.exists():
         tables.append(report.edit_quality_table(json.loads(quality.read_text())))
@@ -74,10 +76,14 @@ def build_tables(params: Params, runs: dict) -> list[report.Table]:
 def write_summary(params: Params, runs: dict) -> list[Path]:
     """The headline numbers, one small file per benchmark and backbone: the main results' success mean of
     each policy in each setting ({policy: {"VM": mean, "VA": mean}}), so `dvc metrics show` is a few short rows;
-    and the goal-information ratio ({"goal_information": {policy: {group: {estimate, low, high}}}}).
+    and the goal-information ratio ({"goal_information": {policy: {group: {estimate, low, high}}}}); and
+    goal_dependent.json, that ratio averaged over the goal-dependent tasks of all benchmarks, per backbone.
     The runs are those of the main table (report.find_run), so the two agree."""
     source, seed = params.evaluate.goal_source, params.goals.seed
     SUMMARY.mkdir(parents=True, exist_ok=True)
+    goal_info = {(benchmark, backbone): json.loads(path.read_text()) for benchmark in params.evaluate.benchmarks
+                 for backbone in params.backbones
+                 if (path := paths.metrics_path("goal_info", f"{benchmark}-{backbone}")).exists()}
     written = []
     for benchmark in params.evaluate.benchmarks:
         for backbone in params.backbones:
@@ -85,15 +91,19 @@ def write_summary(params: Params, runs: dict) -> list[Path]:
                                 for setting in params.settings_of(benchmark)
                                 if (m := report.find_run(runs, backbone, policy, benchmark, setting, source, seed))}
                        for policy in params.evaluate.policies}
-            info = paths.metrics_path("goal_info", f"{benchmark}-{backbone}")
-            if info.exists():   # shuffled / true held-out action error, per goal-using policy and task group
-                policies = json.loads(info.read_text())["policies"]
+            if info := goal_info.get((benchmark, backbone)):   # shuffled / true, per goal-using policy and group
                 summary["goal_information"] = {policy: report.goal_information_summary(result, benchmark)
-                                               for policy, result in policies.items()
+                                               for policy, result in info["policies"].items()
                                                if "episode_errors" in result}
             path = SUMMARY / f"{benchmark}-{backbone}.json"
             write_file(path, json.dumps(summary, indent=1, sort_keys=True) + "\n")
             written.append(path)
+    if average := report.goal_dependent_average(list(goal_info.values())):   # across benchmarks (#21's 1.10)
+        average = {backbone: {policy: {k: v for k, v in value.items() if k != "tasks"}
+                              for policy, value in policies.items()} for backbone, policies in average.items()}
+        path = SUMMARY / "goal_dependent.json"
+        write_file(path, json.dumps({"goal_information": average}, indent=1, sort_keys=True) + "\n")
+        written.append(path)
     return written
 
 

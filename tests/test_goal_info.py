@@ -125,3 +125,42 @@ def test_on_a_goal_specified_benchmark_every_task_is_goal_specified():
     hidden = goal_information_summary(result, "metaworld_goal_hidden")
     assert set(hidden) == {"all", "goal_specified"} and hidden["goal_specified"]["episodes"] == 4
     assert set(goal_information_summary(result, "metaworld")) == {"all", "goal_dependent"}
+
+
+def test_mean_ratio_interval_counts_each_task_once():
+    """The average over tasks of each task's ratio: a task with long episodes or a benchmark with larger
+    errors does not outweigh the others, unlike the frame-weighted ratio_interval."""
+    from gift_core.stats import mean_ratio_interval, ratio_interval
+
+    tasks = ["tabletop/stack"] * 4 + ["metaworld/reach-v3"] * 4
+    true = np.array([1.0] * 4 + [10.0] * 4)              # reach's errors 10x larger
+    shuffled = np.array([2.0] * 4 + [10.0] * 4)           # stack reads its goal (2x), reach does not (1x)
+    assert mean_ratio_interval(shuffled, true, tasks).estimate == pytest.approx(1.5)
+    assert ratio_interval(shuffled, true, tasks).estimate == pytest.approx(48 / 44)
+    noisy = mean_ratio_interval(shuffled + np.linspace(-0.5, 0.5, 8), true, tasks)
+    assert noisy.low < noisy.estimate < noisy.high
+    with pytest.raises(ValueError, match="strata differ"):
+        mean_ratio_interval(shuffled, true, tasks[:-1])
+
+
+def test_the_goal_dependent_average_spans_benchmarks_and_skips_goal_specified_ones():
+    """#21 sets 1.10 on the average over move_near, stack, reach-v3 and push-v3: it pools the visible-target
+    benchmarks' goal-dependent tasks and leaves out a goal-specified benchmark and the other tasks."""
+    from gift_core.report import goal_dependent_average, goal_dependent_table
+
+    def result(benchmark, tasks, ratio):
+        owner = torch.arange(len(tasks)).repeat_interleave(2)
+        errors = {"true": torch.ones(2 * len(tasks)), "shuffled": torch.tensor(ratio).repeat_interleave(2),
+                  "no_info": torch.ones(2 * len(tasks))}
+        out = goal_info._summary(errors, {}, owner, tasks, goal_info.shuffled_partners(tasks), "m")
+        return {"benchmark": benchmark, "backbone": "mini-cogact", "policies": {"gift": out}}
+
+    results = [result("tabletop", ["stack", "stack", "pick", "pick"], [2.0, 2.0, 5.0, 5.0]),
+               result("metaworld", ["reach-v3", "reach-v3"], [1.0, 1.0]),
+               result("metaworld_goal_hidden", ["reach-v3", "reach-v3"], [9.0, 9.0])]
+    average = goal_dependent_average(results)["mini-cogact"]["gift"]
+    assert average["estimate"] == pytest.approx(1.5) and average["episodes"] == 4
+    assert average["tasks"] == ["metaworld/reach-v3", "tabletop/stack"]
+    table = goal_dependent_table(goal_dependent_average(results))
+    assert table.rows == [["mini-cogact", "gift", "metaworld/reach-v3, tabletop/stack", "1.500 [1.500, 1.500]", "4"]]
+    assert goal_dependent_average(results[2:]) == {}

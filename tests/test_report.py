@@ -242,6 +242,27 @@ def test_every_row_reads_the_exact_run_of_the_current_stages(tmp_path, monkeypat
     report_stage.write_summary(params, evaluations.runs)
     summary = json.loads((tmp_path / "metrics" / "summary" / "tabletop-mini-cogact.json").read_text())
     assert summary == {"base": {"VM": 0.0, "VA": 0.0}, "gift": {"VM": 0.5, "VA": 0.5}, "baseline": {}}
+    assert not (tmp_path / "metrics" / "summary" / "goal_dependent.json").exists()   # no goal_info yet
+
+    # with a goal_info result: its groups per benchmark, and the goal-dependent average across benchmarks
+    import torch
+    from gift_core import goal_info
+
+    tasks = ["stack", "stack", "pick", "pick"]
+    errors = {"true": torch.ones(4), "shuffled": torch.tensor([1.2, 1.2, 1.0, 1.0]), "no_info": torch.ones(4)}
+    result = goal_info._summary(errors, {}, torch.arange(4), tasks, goal_info.shuffled_partners(tasks), "m")
+    info = {"benchmark": "tabletop", "backbone": "mini-cogact", "episodes": 4, "metric": "m",
+            "policies": {"gift": result}}
+    (tmp_path / "metrics" / "goal_info").mkdir(parents=True)
+    (tmp_path / "metrics" / "goal_info" / "tabletop-mini-cogact.json").write_text(json.dumps(info))
+    report_stage.write_summary(params, evaluations.runs)
+    summary = json.loads((tmp_path / "metrics" / "summary" / "tabletop-mini-cogact.json").read_text())
+    assert summary["goal_information"]["gift"]["goal_dependent"]["estimate"] == pytest.approx(1.2)
+    average = json.loads((tmp_path / "metrics" / "summary" / "goal_dependent.json").read_text())
+    assert average == {"goal_information": {"mini-cogact": {"gift": {"estimate": 1.2, "low": 1.2, "high": 1.2,
+                                                                     "episodes": 2}}}}
+    tables = {t.name: t for t in report_stage.build_tables(params, evaluations.runs)}
+    assert tables["goal_information_goal_dependent"].rows[0][2] == "tabletop/stack"
 
 
 def test_a_run_on_other_seeds_is_left_out(tmp_path):
