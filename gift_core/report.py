@@ -497,8 +497,6 @@ def goal_dependent_average(results: list[dict]) -> dict:
     once, with its 95% bootstrap interval over episodes (stats.mean_ratio_interval); `results` are goal_info
     metrics files. Issue #21's 1.10 is set on this average over move_near, stack, reach-v3 and push-v3.
     {backbone: {policy: {"estimate", "low", "high", "episodes", "tasks": ["tabletop/move_near", ...]}}}."""
-    from gift_core.stats import mean_ratio_interval
-
     pooled: dict = {}
     for r in results:
         if r["benchmark"] in GOAL_SPECIFIED_BENCHMARKS:
@@ -517,7 +515,7 @@ def goal_dependent_average(results: list[dict]) -> dict:
     for backbone, policies in pooled.items():
         for policy, part in policies.items():
             if part["tasks"]:
-                interval = mean_ratio_interval(part["shuffled"], part["true"], part["tasks"])
+                interval = stats.mean_ratio_interval(part["shuffled"], part["true"], part["tasks"])
                 out.setdefault(backbone, {})[policy] = {
                     "estimate": round(interval.estimate, 4), "low": round(interval.low, 4),
                     "high": round(interval.high, 4), "episodes": len(part["tasks"]),
