@@ -41,6 +41,16 @@ def load_evaluations(params: Params) -> report.Evaluations:
                                    range(offset, offset + params.evaluate.trials_per_task))
 
 
+def load_goal_info(params: Params) -> tuple[list[dict], dict[str, str]]:
+    """The goal_info results that the current dvc.yaml's goal_info stages write, which the tables and the
+    summaries both read, and the files left out (a dropped backbone's, say) with the reason."""
+    directory = paths.METRICS / "goal_info"
+    files = sorted(directory.glob("*.json"))
+    produced = produced_files(directory) if files else set()
+    results = [json.loads(path.read_text()) for path in files if path.name in produced]
+    return results, {path.name: "no stage of dvc.yaml writes it" for path in files if path.name not in produced}
+
+
 def build_tables(params: Params, runs: dict) -> list[report.Table]:
     seed, source, ab, quality = params.goals.seed, params.evaluate.goal_source, params.ablations, params.goal_quality
     tasks = params.benchmarks[ab.benchmark].task_families
@@ -62,7 +72,7 @@ def build_tables(params: Params, runs: dict) -> list[report.Table]:
                         params.backbones, quality.benchmark, quality.setting, source, seed,
                         params.goals.seed_source),
     ]
-    goal_info = list(_read_dir(paths.METRICS / "goal_info").values())
+    goal_info, _ = load_goal_info(params)
     if goal_info:
         tables.append(report.goal_information(goal_info))
         if average := report.goal_dependent_average(goal_info):
@@ -81,9 +91,7 @@ def write_summary(params: Params, runs: dict) -> list[Path]:
     The runs are those of the main table (report.find_run), so the two agree."""
     source, seed = params.evaluate.goal_source, params.goals.seed
     SUMMARY.mkdir(parents=True, exist_ok=True)
-    goal_info = {(benchmark, backbone): json.loads(path.read_text()) for benchmark in params.evaluate.benchmarks
-                 for backbone in params.backbones
-                 if (path := paths.metrics_path("goal_info", f"{benchmark}-{backbone}")).exists()}
+    goal_info = {(result["benchmark"], result["backbone"]): result for result in load_goal_info(params)[0]}
     written = []
     for benchmark in params.evaluate.benchmarks:
         for backbone in params.backbones:
@@ -130,13 +138,15 @@ def report_stage(params: Params) -> dict:
         TABLES.mkdir(parents=True, exist_ok=True)
         evaluations = load_evaluations(params)
         tables = build_tables(params, evaluations.runs)
+        not_read = {**{f"evaluate/{name}": why for name, why in evaluations.ignored.items()},
+                    **{f"goal_info/{name}": why for name, why in load_goal_info(params)[1].items()}}
         trials, offset = params.evaluate.trials_per_task, params.seed_offset_of("evaluation")
         intro = (f"# gift results ({params.profile} profile)\n\nEvery number comes from a metrics file written by "
                  f"a stage of the current dvc.yaml. Success rates use {trials} trials per task and setting, on the "
                  f"same test seeds for every policy ({offset}..{offset + trials - 1}); intervals are 95% (Wilson "
                  "per task, paired bootstrap over seeds for averages and differences).\n\n")
-        for name, why in evaluations.ignored.items():
-            print(f"report: not read: metrics/evaluate/{name} ({why})")
+        for name, why in not_read.items():
+            print(f"report: not read: metrics/{name} ({why})")
         for table in tables:
             write_file(TABLES / f"{table.name}.md", table.markdown())
             figure = report.bar_chart(table, FIGURES / f"{table.name}.png")
@@ -144,8 +154,8 @@ def report_stage(params: Params) -> dict:
                 mlflow.log_artifact(str(figure), "figures")
                 mlflow.log_artifact(str(figure.with_suffix(".svg")), "figures")
         summary = TABLES / "README.md"
-        write_file(summary, intro + "\n".join([*(t.markdown() for t in tables), report.ignored_note(evaluations.ignored)]))
+        write_file(summary, intro + "\n".join([*(t.markdown() for t in tables), report.ignored_note(not_read)]))
         mlflow.log_artifacts(str(TABLES), "tables")
         for path in [*write_summary(params, evaluations.runs), write_provenance(params)]:
             mlflow.log_artifact(str(path), "summary")
-        return {"tables": [t.name for t in tables], "not_read": sorted(evaluations.ignored)}
+        return {"tables": [t.name for t in tables], "not_read": sorted(not_read)}

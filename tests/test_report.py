@@ -264,6 +264,19 @@ def test_every_row_reads_the_exact_run_of_the_current_stages(tmp_path, monkeypat
     tables = {t.name: t for t in report_stage.build_tables(params, evaluations.runs)}
     assert tables["goal_information_goal_dependent"].rows[0][2] == "tabletop/stack"
 
+    # a goal_info file no current stage writes (a backbone since dropped from params) is read by neither the
+    # tables nor the summaries, so the two agree, and the report names it as not read
+    stale = {**info, "backbone": "mini-pi0"}
+    (tmp_path / "metrics" / "goal_info" / "tabletop-mini-pi0.json").write_text(json.dumps(stale))
+    tables = {t.name: t for t in report_stage.build_tables(params, evaluations.runs)}
+    assert {row[1] for row in tables["goal_information"].rows} == {"mini-cogact"}
+    assert [row[0] for row in tables["goal_information_goal_dependent"].rows] == ["mini-cogact"]
+    results, ignored = report_stage.load_goal_info(params)
+    assert [(r["benchmark"], r["backbone"]) for r in results] == [("tabletop", "mini-cogact")]
+    assert ignored == {"tabletop-mini-pi0.json": "no stage of dvc.yaml writes it"}
+    report_stage.write_summary(params, evaluations.runs)
+    assert json.loads((tmp_path / "metrics" / "summary" / "goal_dependent.json").read_text()) == average
+
 
 def test_a_run_on_other_seeds_is_left_out(tmp_path):
     """Without the current stages' names to go by (a library caller), the seed range still decides."""
