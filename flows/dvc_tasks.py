@@ -385,4 +385,4 @@ def ablation_targets(params: Params, family: str) -> list[str]:
     }
     if family not in families:
         raise ValueError(f"unknown ablation family {family!r}; valid: {sorted(families)}")
-    return families[family]
+    return list(dict.fromkeys(families[family]))   # once each, where the two scopes meet

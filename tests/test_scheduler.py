@@ -90,6 +90,25 @@ def test_each_ablation_deployment_runs_stages_of_the_dvc_yaml_on_its_own_benchma
     assert "evaluate_ablation_goal_source@degraded" in ablation_targets(params, "goal_quality")
 
 
+def test_an_ablation_deployment_names_each_stage_once_where_the_two_scopes_meet():
+    """Where the ablations and the goal-quality tables share benchmark and backbone, the goal-quality family's
+    GIFT run and its editor-goal run are in both scopes: named once each."""
+    import copy
+
+    import yaml
+
+    from flows.dvc_tasks import ablation_targets
+    from gift_core.config import validate_params
+
+    raw = copy.deepcopy(yaml.safe_load((Path(__file__).resolve().parent.parent / "params.yaml").read_text()))
+    raw["ablations"].update(benchmark="tabletop", backbone="mini-cogact", setting="visual_matching",
+                            goal_sources=["degraded"])
+    raw["goal_quality"].update(benchmark="tabletop", backbone="mini-cogact", sources=["susie"])
+    targets = ablation_targets(validate_params(raw), "goal_quality")
+    assert "evaluate@mini-cogact-gift-tabletop" in targets and "evaluate_ablation_goal_source@degraded" in targets
+    assert len(targets) == len(set(targets)), targets
+
+
 @pytest.mark.slow   # imports peft (torch, transformers) in a fresh process
 def test_the_peft_deprecation_notice_is_quiet_in_the_stage_environment():
     from importlib.metadata import version
