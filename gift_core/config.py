@@ -356,22 +356,20 @@ class Params(Section):
             unknown = [n for n in names if n not in known]
             if unknown:
                 raise ValueError(f"{key}: unknown variant(s) {unknown}; defined: {sorted(known)}")
-        if self.evaluate.goal_source in self.goal_quality.sources:
-            raise ValueError(f"goal_quality.sources: {self.evaluate.goal_source!r} is already the main results' "
-                             "goal source (evaluate.goal_source); listing it again would evaluate it twice")
-        extra = self.evaluate.extra_goal_sources
-        clash = [s for s in extra if s == self.evaluate.goal_source or s in self.goal_quality.sources]
-        if clash:
-            raise ValueError(f"evaluate.extra_goal_sources: {clash} already evaluated (evaluate.goal_source or "
-                             "goal_quality.sources); listing it again would evaluate it twice")
-        ab, quality = self.ablations, self.goal_quality
+        # each goal source is evaluated once per scope: a later list may not repeat an earlier one
+        ab, quality, extra = self.ablations, self.goal_quality, self.evaluate.extra_goal_sources
         same_scope = (ab.benchmark, ab.backbone, ab.setting) == (quality.benchmark, quality.backbone, quality.setting)
-        clash = [s for s in ab.goal_sources if s == self.evaluate.goal_source or s in extra
-                 or (same_scope and s in quality.sources)]
-        if clash:
-            raise ValueError(f"ablations.goal_sources: {clash} already evaluated there (evaluate.goal_source, "
-                             "evaluate.extra_goal_sources or goal_quality.sources on the same benchmark, backbone "
-                             "and setting); drop it from ablations.goal_sources")
+        main = {"evaluate.goal_source": [self.evaluate.goal_source]}
+        for key, sources, earlier in (
+                ("goal_quality.sources", quality.sources, main),
+                ("evaluate.extra_goal_sources", extra, {**main, "goal_quality.sources": quality.sources}),
+                ("ablations.goal_sources", ab.goal_sources, {**main, "evaluate.extra_goal_sources": extra, **(
+                    {"goal_quality.sources on the same benchmark, backbone and setting": quality.sources}
+                    if same_scope else {})})):
+            clash = [s for s in sources if any(s in names for names in earlier.values())]
+            if clash:
+                raise ValueError(f"{key}: {clash} already evaluated ({' or '.join(earlier)}); drop it from {key}, "
+                                 "or it is evaluated twice")
         used = [self.evaluate.goal_source, *extra, *quality.sources, *ab.goal_sources]
         if self.goals.extra_seeds:
             used.append(self.goals.seed_source)

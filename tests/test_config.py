@@ -53,6 +53,8 @@ def test_extra_goal_sources_may_not_repeat_an_evaluated_source():
                   {"goal_quality": {"sources": ["degraded", "ours"]}}):
         with pytest.raises(ConfigError, match=r"evaluate\.extra_goal_sources: \['(gt|ours)'\] already evaluated"):
             validate_params(deep_merge(RAW, clash))
+    with pytest.raises(ConfigError, match=r"goal_quality\.sources: \['gt'\] already evaluated \(evaluate\.goal_source\)"):
+        validate_params(deep_merge(RAW, {"goal_quality": {"sources": ["degraded", "gt"]}}))
 
 
 def test_the_injection_ablations_and_the_goal_sources_run_on_their_own_benchmarks():
