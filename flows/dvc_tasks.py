@@ -238,10 +238,14 @@ class StageScheduler:
         self.results: list[dict] = []
         self.changed: set[str] = set()   # the stages whose outputs changed (their dependents must ask DVC)
         self.failed: list[str] = []
+        self.started: dict[str, float] = {}
+        self.expected = expected_seconds(needs, set(needs) if force else stale)
 
     def run(self) -> list[dict]:
         # the bar counts the stages DVC runs (or checks); the up-to-date ones leave its total
-        self.bar = tqdm(total=len(self.needs), desc="stages", unit="stage")
+        # no tqdm ETA (stages differ in length by 1000x): the time left comes from the last run's stage times
+        self.bar = tqdm(total=len(self.needs), desc="stages", unit="stage",
+                        bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]")
         previous = _forward_signals()
         try:
             while self.pending or self.running:
@@ -277,6 +281,7 @@ class StageScheduler:
                 elif len(self.running) < self.jobs:
                     del self.pending[stage]
                     self.running[stage] = dvc_repro.submit(stage, self.force)
+                    self.started[stage] = time.monotonic()
 
     def collect(self, future) -> None:
         stage = next(s for s, f in self.running.items() if f is future)
@@ -298,8 +303,23 @@ class StageScheduler:
             self.bar.write(f"Restored stage '{stage}' from DVC's run-cache (log: {result['log']})")
 
     def show_counts(self) -> None:
-        counts = outcome_counts(self.results)
-        self.bar.set_postfix_str(", ".join(f"{n} {what}" for what, n in counts.items() if n), refresh=True)
+        counts = [f"{n} {what}" for what, n in outcome_counts(self.results).items() if n]
+        if self.expected:
+            from flows.plan import time_left
+
+            now = time.monotonic()
+            left = time_left(self.pending, {s: now - self.started[s] for s in self.running}, self.expected, self.jobs)
+            counts.append(f"about {tqdm.format_interval(left)} left (last run's stage times)")
+        self.bar.set_postfix_str(", ".join(counts), refresh=True)
+
+
+def expected_seconds(needs: dict[str, set[str]], stale: set[str]) -> dict[str, float]:
+    """The last measured wall seconds (logs/stages/) of each stage that may run: a stale one or one downstream
+    of it (an up-to-date stage whose inputs stay takes 0 s). Empty when none was measured (a fresh clone)."""
+    from flows.plan import measured_seconds
+
+    may_run = {stage for stage in needs if stage in stale or _ancestors(stage, needs) & stale}
+    return measured_seconds(may_run)[0]
 
 
 def outcome_counts(results: list[dict]) -> dict[str, int]:

@@ -68,6 +68,18 @@ def simulate(needs: dict[str, set[str]], seconds: dict[str, float], cores: int) 
     return Schedule(cores, start, end, after)
 
 
+def time_left(pending: dict[str, set[str]], running: dict[str, float], seconds: dict[str, float],
+              cores: int) -> float:
+    """Seconds until the last stage ends, mid-run: the `pending` stages (-> their dependencies) each take their
+    `seconds`, the `running` ones (-> how long they have run) what is left of theirs (at least 0); finished
+    dependencies are dropped. The pipeline's progress bar shows it (StageScheduler)."""
+    left = pending.keys() | running.keys()
+    needs = {stage: deps & left for stage, deps in pending.items()} | {stage: set() for stage in running}
+    durations = {stage: seconds.get(stage, 0.0) for stage in pending}
+    durations |= {stage: max(seconds.get(stage, 0.0) - ran, 0.0) for stage, ran in running.items()}
+    return simulate(needs, durations, cores).makespan
+
+
 def measured_seconds(stages, root: str | Path = ".") -> tuple[dict[str, float], list[str]]:
     """Each stage's last measured wall seconds, and the stages never measured (counted as 0)."""
     seconds, missing = {}, []

@@ -33,6 +33,31 @@ def test_an_unmeasured_stage_counts_as_zero_and_a_bad_core_count_fails():
         simulate(NEEDS, SECONDS, 0)
 
 
+def test_the_time_left_mid_run_counts_what_the_running_stages_have_left():
+    """The progress bar's time left: z has finished, a has run 1 of its 3 s, y 0.5 of its 1 s. On 2 cores y
+    (x waits on it) and a go on; b starts when y ends (0.5 s), x when a does (2 s): 3.5 s left."""
+    from flows.plan import time_left
+
+    pending = {"b": set(), "x": {"y"}}
+    assert time_left(pending, {"a": 1.0, "y": 0.5}, SECONDS, 2) == 3.5
+    assert time_left(pending, {"a": 4.0, "y": 0.5}, SECONDS, 2) == 3.0   # a overran: 0 left, so b starts now
+    assert time_left({}, {}, SECONDS, 2) == 0
+    assert time_left(pending, {"a": 1.0, "y": 0.5}, {}, 2) == 0   # nothing measured
+
+
+def test_the_expected_seconds_leave_out_stages_that_will_not_run(tmp_path, monkeypatch):
+    """A fresh clone has no stage times (no estimate); after a run, the stale stages and those downstream of
+    them count their last time, an up-to-date stage with nothing stale upstream none."""
+    from flows.dvc_tasks import duration_path, expected_seconds
+
+    monkeypatch.chdir(tmp_path)
+    assert expected_seconds(NEEDS, set(NEEDS)) == {}
+    for stage, seconds in SECONDS.items():
+        duration_path(stage).parent.mkdir(parents=True, exist_ok=True)
+        duration_path(stage).write_text(json.dumps({"seconds": seconds, "started": 0.0}))
+    assert expected_seconds(NEEDS, {"y", "b"}) == {"y": 1.0, "x": 1.0, "b": 3.0}
+
+
 # ---- against real runs of the scheduler: DVC stages that sleep, so the core count does not change them ----
 
 @pytest.mark.slow   # 10 `dvc repro` processes on the session's Prefect server: 40-70 s on 2 busy cores
