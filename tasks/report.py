@@ -41,7 +41,7 @@ def load_evaluations(params: Params) -> report.Evaluations:
                                    range(offset, offset + params.evaluate.trials_per_task))
 
 
-def load_goal_info(params: Params) -> tuple[list[dict], dict[str, str]]:
+def load_goal_info() -> tuple[list[dict], dict[str, str]]:
     """The goal_info results that the current dvc.yaml's goal_info stages write, which the tables and the
     summaries both read, and the files left out (a dropped backbone's, say) with the reason."""
     directory = paths.METRICS / "goal_info"
@@ -72,7 +72,7 @@ def build_tables(params: Params, runs: dict) -> list[report.Table]:
                         params.backbones, quality.benchmark, quality.setting, source, seed,
                         params.goals.seed_source),
     ]
-    goal_info, _ = load_goal_info(params)
+    goal_info, _ = load_goal_info()
     if goal_info:
         tables.append(report.goal_information(goal_info))
         if average := report.goal_dependent_average(goal_info):
@@ -91,7 +91,7 @@ def write_summary(params: Params, runs: dict) -> list[Path]:
     The runs are those of the main table (report.find_run), so the two agree."""
     source, seed = params.evaluate.goal_source, params.goals.seed
     SUMMARY.mkdir(parents=True, exist_ok=True)
-    goal_info = {(result["benchmark"], result["backbone"]): result for result in load_goal_info(params)[0]}
+    goal_info = {(result["benchmark"], result["backbone"]): result for result in load_goal_info()[0]}
     written = []
     for benchmark in params.evaluate.benchmarks:
         for backbone in params.backbones:
@@ -139,7 +139,7 @@ def report_stage(params: Params) -> dict:
         evaluations = load_evaluations(params)
         tables = build_tables(params, evaluations.runs)
         not_read = {**{f"evaluate/{name}": why for name, why in evaluations.ignored.items()},
-                    **{f"goal_info/{name}": why for name, why in load_goal_info(params)[1].items()}}
+                    **{f"goal_info/{name}": why for name, why in load_goal_info()[1].items()}}
         trials, offset = params.evaluate.trials_per_task, params.seed_offset_of("evaluation")
         intro = (f"# gift results ({params.profile} profile)\n\nEvery number comes from a metrics file written by "
                  f"a stage of the current dvc.yaml. Success rates use {trials} trials per task and setting, on the "

@@ -271,7 +271,7 @@ def test_every_row_reads_the_exact_run_of_the_current_stages(tmp_path, monkeypat
     tables = {t.name: t for t in report_stage.build_tables(params, evaluations.runs)}
     assert {row[1] for row in tables["goal_information"].rows} == {"mini-cogact"}
     assert [row[0] for row in tables["goal_information_goal_dependent"].rows] == ["mini-cogact"]
-    results, ignored = report_stage.load_goal_info(params)
+    results, ignored = report_stage.load_goal_info()
     assert [(r["benchmark"], r["backbone"]) for r in results] == [("tabletop", "mini-cogact")]
     assert ignored == {"tabletop-mini-pi0.json": "no stage of dvc.yaml writes it"}
     report_stage.write_summary(params, evaluations.runs)
