@@ -91,9 +91,12 @@ def load_evaluations(metrics_dir: Path, produced: set[str] | None = None, seeds:
     return Evaluations(runs, ignored)
 
 
+NOT_WRITTEN = "no stage of dvc.yaml writes it"   # why a metrics file left behind by an older matrix is not read
+
+
 def _left_out(name: str, m: dict, produced: set[str] | None, seeds: str, seed_range: range | None) -> str | None:
     if produced is not None and name not in produced:
-        return "no stage of dvc.yaml writes it"
+        return NOT_WRITTEN
     ran_on = m.get("seeds", "evaluation")   # files from before the field existed are evaluation runs
     if ran_on != seeds:
         return f"{ran_on} seeds, not {seeds}"

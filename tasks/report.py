@@ -48,10 +48,11 @@ def load_goal_info() -> tuple[list[dict], dict[str, str]]:
     files = sorted(directory.glob("*.json"))
     produced = produced_files(directory) if files else set()
     results = [json.loads(path.read_text()) for path in files if path.name in produced]
-    return results, {path.name: "no stage of dvc.yaml writes it" for path in files if path.name not in produced}
+    return results, {path.name: report.NOT_WRITTEN for path in files if path.name not in produced}
 
 
-def build_tables(params: Params, runs: dict) -> list[report.Table]:
+def build_tables(params: Params, runs: dict, goal_info: list[dict] | None = None) -> list[report.Table]:
+    """Every report table; `goal_info`: load_goal_info's results (default: loaded here)."""
     seed, source, ab, quality = params.goals.seed, params.evaluate.goal_source, params.ablations, params.goal_quality
     tasks = params.benchmarks[ab.benchmark].task_families
     quality_tasks = params.benchmarks[quality.benchmark].task_families
@@ -72,7 +73,7 @@ def build_tables(params: Params, runs: dict) -> list[report.Table]:
                         params.backbones, quality.benchmark, quality.setting, source, seed,
                         params.goals.seed_source),
     ]
-    goal_info, _ = load_goal_info()
+    goal_info = load_goal_info()[0] if goal_info is None else goal_info
     if goal_info:
         tables.append(report.goal_information(goal_info))
         if average := report.goal_dependent_average(goal_info):
@@ -83,15 +84,17 @@ def build_tables(params: Params, runs: dict) -> list[report.Table]:
     return tables
 
 
-def write_summary(params: Params, runs: dict) -> list[Path]:
+def write_summary(params: Params, runs: dict, goal_info: list[dict] | None = None) -> list[Path]:
     """The headline numbers, one small file per benchmark and backbone: the main results' success mean of
     each policy in each setting ({policy: {"VM": mean, "VA": mean}}), so `dvc metrics show` is a few short rows;
     and the goal-information ratio ({"goal_information": {policy: {group: {estimate, low, high}}}}); and
     goal_dependent.json, that ratio averaged over the goal-dependent tasks of all benchmarks, per backbone.
-    The runs are those of the main table (report.find_run), so the two agree."""
+    The runs are those of the main table (report.find_run), and `goal_info` the tables' (load_goal_info's
+    results; default: loaded here), so the two agree."""
     source, seed = params.evaluate.goal_source, params.goals.seed
     SUMMARY.mkdir(parents=True, exist_ok=True)
-    goal_info = {(result["benchmark"], result["backbone"]): result for result in load_goal_info()[0]}
+    goal_info = {(result["benchmark"], result["backbone"]): result
+                 for result in (load_goal_info()[0] if goal_info is None else goal_info)}
     written = []
     for benchmark in params.evaluate.benchmarks:
         for backbone in params.backbones:
@@ -137,9 +140,10 @@ def report_stage(params: Params) -> dict:
     with stage_run(params, "report", "report"):
         TABLES.mkdir(parents=True, exist_ok=True)
         evaluations = load_evaluations(params)
-        tables = build_tables(params, evaluations.runs)
+        goal_info, goal_info_ignored = load_goal_info()   # once, for the tables and the summaries
+        tables = build_tables(params, evaluations.runs, goal_info)
         not_read = {**{f"evaluate/{name}": why for name, why in evaluations.ignored.items()},
-                    **{f"goal_info/{name}": why for name, why in load_goal_info()[1].items()}}
+                    **{f"goal_info/{name}": why for name, why in goal_info_ignored.items()}}
         trials, offset = params.evaluate.trials_per_task, params.seed_offset_of("evaluation")
         intro = (f"# gift results ({params.profile} profile)\n\nEvery number comes from a metrics file written by "
                  f"a stage of the current dvc.yaml. Success rates use {trials} trials per task and setting, on the "
@@ -156,6 +160,6 @@ def report_stage(params: Params) -> dict:
         summary = TABLES / "README.md"
         write_file(summary, intro + "\n".join([*(t.markdown() for t in tables), report.ignored_note(not_read)]))
         mlflow.log_artifacts(str(TABLES), "tables")
-        for path in [*write_summary(params, evaluations.runs), write_provenance(params)]:
+        for path in [*write_summary(params, evaluations.runs, goal_info), write_provenance(params)]:
             mlflow.log_artifact(str(path), "summary")
         return {"tables": [t.name for t in tables], "not_read": sorted(not_read)}
