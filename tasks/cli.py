@@ -27,6 +27,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
 STAGE_ENV = {
     "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl", "HF_HUB_OFFLINE": "1", "TRANSFORMERS_OFFLINE": "1",
     "PREFECT_HOME": os.path.join(os.getcwd(), ".prefect"), "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
+    "PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS": "120",   # Prefect's 20 s timed out on 2 loaded cores
     "PREFECT_LOGGING_LEVEL": "INFO", "PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL": "WARNING",
     "MLFLOW_ALLOW_FILE_STORE": "true",
 }

@@ -53,3 +53,18 @@ def test_make_pipeline_with_a_profile_merges_it_into_params_first():
     assert plain[-1].endswith("python -m tasks.cli pipeline") and profiled[-1] == plain[-1]
     assert "tasks.cli use-profile goal_hidden" in profiled[-2]
     assert not any("use-profile" in line for line in plain)
+
+
+def test_a_stage_run_outside_make_gets_the_environment_the_makefile_exports():
+    """`gift run-stage` from a shell (no make) fills in tasks.cli.STAGE_ENV: it must hold every variable the
+    Makefile exports for the stages, with its value. Prefect's 20 s ephemeral-server start-up default was
+    missing there, and an evaluate run by hand on two loaded cores failed with "Timed out while attempting to
+    connect to ephemeral Prefect API server"."""
+    from tasks.cli import STAGE_ENV
+
+    exported = dict(re.findall(r"^export (\w+) *[:?]?= *(.*?) *$", (REPO / "Makefile").read_text(), re.M))
+    exported.pop("PYTHONPATH")   # `python -m tasks.cli` puts the repository on sys.path itself
+    assert exported, "no exports found in the Makefile"
+    for name, value in exported.items():
+        assert name in STAGE_ENV, name
+        assert STAGE_ENV[name] == value.replace("$(CURDIR)", str(Path.cwd())), name
