@@ -19,7 +19,7 @@ benchmarks:
     held_out_per_task: 10    # Meta-World: the recipe"): GIFT minus its twin on reach-v3 + push-v3, smallest over
     settings: [visual_matching]   # the backbones, +7.3 (12 demos, 30 epochs, 500 steps: -1.0). VM only (time)
     pretrain: {epochs: 5}    # about the pretrain steps of 12 demos x 30 epochs (2100 against 1530)
-    finetune: {steps: 1500}  # as metaworld_goal_hidden's; 500 steps: +0.0 smallest, held-out ratios 1.04-1.11
+    finetune: {steps: 3000}  # session 24, float32 (AVX2): smallest +4.2, against +3.1 or less at 1500 (500: +0.0)
   metaworld_goal_hidden:     # the positive control of goal reading: each task's goal site transparent, so the
     task_families: [reach-v3, push-v3]   # first frame does not show the target and the GT goal frame does
     episodes_per_task: 200   # the recipe of docs/goal-reading.md's ladder and profiles/goal_hidden.yaml

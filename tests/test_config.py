@@ -131,7 +131,7 @@ def test_a_benchmark_budget_replaces_only_its_own_keys():
     assert hidden[0].model_copy(update={"epochs": params.pretrain.epochs}) == params.pretrain   # nothing else moved
     assert hidden[1].model_copy(update={"steps": params.finetune.steps}) == params.finetune
     assert params.pretrain_of("tabletop") == params.pretrain and params.finetune_of("tabletop") == params.finetune
-    assert params.finetune_of("metaworld").steps == 1500 and params.pretrain_of("metaworld").epochs == 5
+    assert params.finetune_of("metaworld").steps == 3000 and params.pretrain_of("metaworld").epochs == 5
     raw = copy.deepcopy(RAW)
     raw["benchmarks"]["metaworld_goal_hidden"]["finetune"] = {"stpes": 10}
     with pytest.raises(ConfigError, match=r"benchmarks\.metaworld_goal_hidden\.finetune\.stpes: unknown key"):

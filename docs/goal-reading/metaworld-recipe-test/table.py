@@ -1,5 +1,7 @@
 """The chosen visible-target Meta-World recipe on the test seeds (README, "Visible-target Meta-World: the
-recipe"), from the per-episode records beside this file: `python docs/goal-reading/metaworld-recipe-test/table.py`.
+recipe"), from the per-episode records beside this file: `python docs/goal-reading/metaworld-recipe-test/table.py`
+(the 1500-step fine-tunes of session 23), or those of another folder laid out alike: `... table.py
+docs/goal-reading/metaworld-recipe-test/3000-steps` (session 24's 3000-step fine-tunes on the same bases).
 Every backbone with records here gets rows; per task (Wilson intervals), then reach + push and the four tasks
 (paired bootstrap over seeds, as the report's averages and differences)."""
 import json
@@ -10,7 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
 from gift_core.report import goal_information_summary  # noqa: E402
 from gift_core.stats import average_intervals, difference_interval, paired_outcomes, wilson  # noqa: E402
 
-HERE = Path(__file__).parent
+HERE = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).parent
 POLICIES = ("base", "gift", "baseline")
 GROUPS = {"reach-v3": ["reach-v3"], "button-press-topdown-v3": ["button-press-topdown-v3"],
           "drawer-open-v3": ["drawer-open-v3"], "push-v3": ["push-v3"],
