@@ -1,0 +1,53 @@
+"""GIFT minus its twin over training runs of one recipe (README, "A second training run"): each folder holds one
+run's test-seed records laid out as 3000-steps/ (evaluate/, goal_info_held_out/); every run was evaluated on
+the same seeds, so episodes pair by (task, seed) across policies and runs. Per run, then pooled: a policy's
+outcome on a seed is its mean over the runs, and the paired bootstrap resamples seeds (per task) as the
+report's, so the pooled interval covers the evaluation seeds given these runs, not a new training run.
+`python docs/goal-reading/metaworld-recipe-test/training_runs.py FOLDER FOLDER ...`"""
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
+from gift_core.report import goal_information_summary  # noqa: E402
+from gift_core.stats import average_intervals, difference_interval, paired_outcomes  # noqa: E402
+
+FOLDERS = [Path(f) for f in sys.argv[1:]]
+POLICIES = ("gift", "baseline")
+GROUPS = {"reach + push": ["reach-v3", "push-v3"],
+          "4 tasks": ["reach-v3", "button-press-topdown-v3", "drawer-open-v3", "push-v3"]}
+
+
+def outcomes(folder: Path, backbone: str, tasks: list[str]) -> np.ndarray:
+    runs = [json.loads((folder / "evaluate" / f"{backbone}-{v}-metaworld-gt-42.json").read_text())["episodes"]
+            for v in POLICIES]
+    return paired_outcomes(runs, "visual_matching", tasks)
+
+
+backbones = sorted({p.name.split("-gift-")[0] for p in (FOLDERS[0] / "evaluate").glob("*-gift-metaworld-gt-42.json")})
+print("| backbone | tasks | " + " | ".join(f"run {i}: GIFT / twin / GIFT - twin" for i in range(len(FOLDERS)))
+      + " | pooled: GIFT / twin / GIFT - twin |")
+print("| --- | --- | " + " | ".join("---" for _ in FOLDERS) + " | --- |")
+for backbone in backbones:
+    for group, tasks in GROUPS.items():
+        per_run = [outcomes(f, backbone, tasks) for f in FOLDERS]
+        if len({o.shape for o in per_run}) != 1:
+            raise SystemExit(f"{backbone} {group}: the runs were not evaluated on the same seeds")
+        cells = []
+        for o in per_run + [np.mean(per_run, axis=0)]:
+            rates = average_intervals(o)
+            cells.append(f"{100 * rates[0].estimate:.1f} / {100 * rates[1].estimate:.1f} / "
+                         f"{difference_interval(o, 0, 1).percent(True)}")
+        print(f"| {backbone} | {group} | " + " | ".join(cells) + " |")
+print()
+print("| backbone | held-out shuffled / true, reach + push: " + " | ".join(f"run {i}" for i in range(len(FOLDERS))) + " |")
+print("| --- | " + " | ".join("---" for _ in FOLDERS) + " |")
+for backbone in backbones:
+    cells = []
+    for f in FOLDERS:
+        path = f / "goal_info_held_out" / f"metaworld-{backbone}.json"
+        g = goal_information_summary(json.loads(path.read_text())["policies"]["gift"], "metaworld")["goal_dependent"]
+        cells.append(f"{g['estimate']:.3f} [{g['low']:.3f}, {g['high']:.3f}]")
+    print(f"| {backbone} | " + " | ".join(cells) + " |")
