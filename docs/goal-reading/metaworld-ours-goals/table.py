@@ -4,7 +4,9 @@ whose GT and twin records are read from there. Recovery = (GIFT with ours - twin
 share of the GT goal's gain that the generated goal keeps (#22 asks for >= 0.7); its interval comes from the
 same paired bootstrap resamples (seeds per task, shared by the three policies); a resample without a GT gain
 counts as no recovery (-inf), so the interval is conservative where the GT gain is small.
-`python docs/goal-reading/metaworld-ours-goals/table.py`"""
+`python docs/goal-reading/metaworld-ours-goals/table.py`; the second training run (seed 1) with the same goals:
+`... table.py docs/goal-reading/metaworld-ours-goals/seed1 docs/goal-reading/metaworld-recipe-test/3000-steps-seed1`
+(the folder of the `ours` records, then the folder of the GT and twin records)."""
 import json
 import sys
 from pathlib import Path
@@ -15,8 +17,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
 from gift_core.stats import (average_intervals, bootstrap_task_means, difference_interval,  # noqa: E402
                              paired_outcomes, percentile_interval)
 
-HERE = Path(__file__).parent
-GT_RUNS = HERE.parent / "metaworld-recipe-test" / "3000-steps" / "evaluate"
+HERE = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).parent
+GT_RUNS = (Path(sys.argv[2]) if len(sys.argv) > 2
+           else Path(__file__).parent.parent / "metaworld-recipe-test" / "3000-steps") / "evaluate"
 GROUPS = {"reach + push": ["reach-v3", "push-v3"],
           "4 tasks": ["reach-v3", "button-press-topdown-v3", "drawer-open-v3", "push-v3"]}
 
