@@ -7,6 +7,7 @@ counts as no recovery (-inf), so the interval is conservative where the GT gain 
 `python docs/goal-reading/metaworld-ours-goals/table.py`; the second training run (seed 1) with the same goals:
 `... table.py docs/goal-reading/metaworld-ours-goals/seed1 docs/goal-reading/metaworld-recipe-test/3000-steps-seed1`
 (the folder of the `ours` records, then the folder of the GT and twin records)."""
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -14,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
+from gift_core.report import _interval_cell  # noqa: E402
 from gift_core.stats import (average_intervals, bootstrap_task_means, difference_interval,  # noqa: E402
                              paired_outcomes, percentile_interval)
 
@@ -43,7 +45,7 @@ for path in sorted((HERE / "evaluate").glob("*-gift-metaworld-ours-42.json")):
         if point_gt > 0:
             with np.errstate(divide="ignore", invalid="ignore"):
                 ratio = percentile_interval(point_ours / point_gt, np.where(gain_gt > 0, gain_ours / gain_gt, -np.inf))
-            recovery = f"{ratio.estimate:.2f} [{ratio.low:.2f}, {ratio.high:.2f}]"
+            recovery = _interval_cell(dataclasses.asdict(ratio), digits=2)
         else:
             recovery = "n/a (no GT gain)"
         print(f"| {backbone} | {group} | {rates[0].percent()} | {rates[1].percent()} | {rates[2].percent()} | "

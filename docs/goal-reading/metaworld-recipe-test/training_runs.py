@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
-from gift_core.report import goal_information_summary  # noqa: E402
-from gift_core.stats import average_intervals, difference_interval, paired_outcomes  # noqa: E402
+from gift_core.report import _interval_cell, goal_information_summary  # noqa: E402
+from gift_core.stats import difference_interval, paired_outcomes  # noqa: E402
 
 FOLDERS = [Path(f) for f in sys.argv[1:]]
 POLICIES = ("gift", "baseline")
@@ -37,8 +37,7 @@ for backbone in backbones:
             raise SystemExit(f"{backbone} {group}: the runs were not evaluated on the same seeds")
         cells = []
         for o in per_run + [np.mean(per_run, axis=0)]:
-            rates = average_intervals(o)
-            cells.append(f"{100 * rates[0].estimate:.1f} / {100 * rates[1].estimate:.1f} / "
+            cells.append(f"{100 * o[0].mean():.1f} / {100 * o[1].mean():.1f} / "
                          f"{difference_interval(o, 0, 1).percent(True)}")
         print(f"| {backbone} | {group} | " + " | ".join(cells) + " |")
 print()
@@ -48,6 +47,6 @@ for backbone in backbones:
     cells = []
     for f in FOLDERS:
         path = f / "goal_info_held_out" / f"metaworld-{backbone}.json"
-        g = goal_information_summary(json.loads(path.read_text())["policies"]["gift"], "metaworld")["goal_dependent"]
-        cells.append(f"{g['estimate']:.3f} [{g['low']:.3f}, {g['high']:.3f}]")
+        summary = goal_information_summary(json.loads(path.read_text())["policies"]["gift"], "metaworld")
+        cells.append(_interval_cell(summary["goal_dependent"], digits=3))
     print(f"| {backbone} | " + " | ".join(cells) + " |")
