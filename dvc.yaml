@@ -326,6 +326,41 @@ stages:
         - metrics/finetune/${ablations.benchmark}-${ablations.backbone}-${item}.json: {cache: false}
         - metrics/finetune/${ablations.benchmark}-${ablations.backbone}-${item}-loss.csv: {cache: false}
 
+  # further training runs of GIFT and its twin (params extra_training_seeds; none by default): the same base,
+  # fine-tuned again at another seed; the report's training-runs table pools them with the main run
+  finetune_training_run:
+    matrix:
+      backbone: ${backbones}
+      variant: ${finetune.variants}
+      benchmark: ${evaluate.benchmarks}
+      training_seed: ${extra_training_seeds}
+    cmd: >-
+      python -m tasks.cli run-stage finetune --backbone ${item.backbone} --variant ${item.variant}
+      --benchmark ${item.benchmark} --training-seed ${item.training_seed}
+    deps:
+      - models/policies/${item.benchmark}/${item.backbone}-base
+      - data/datasets/${item.benchmark}
+      - data/features/${item.benchmark}
+      - data/split/${item.benchmark}
+      - gift_core/data
+      - gift_core/encoders.py
+      - gift_core/features.py
+      - gift_core/injection.py
+      - gift_core/policies
+      - gift_core/hardware.py
+      - gift_core/train.py
+      - lerobot_policy_gift
+      - tasks/features.py
+      - tasks/policy.py
+    params:
+      - finetune
+      - benchmarks.${item.benchmark}
+      - variants.${item.variant}
+    outs:
+      - models/policies/${item.benchmark}/${item.backbone}-${item.variant}-seed${item.training_seed}
+      - metrics/finetune/${item.benchmark}-${item.backbone}-${item.variant}-seed${item.training_seed}.json: {cache: false}
+      - metrics/finetune/${item.benchmark}-${item.backbone}-${item.variant}-seed${item.training_seed}-loss.csv: {cache: false}
+
   # main results: every backbone x policy x benchmark, in every setting, goals from evaluate.goal_source
   evaluate:
     matrix:
@@ -355,6 +390,38 @@ stages:
       - dataset.image_size
     outs:
       - metrics/evaluate/${item.backbone}-${item.policy}-${item.benchmark}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
+
+  # the further training runs, evaluated as the main results (evaluate.goal_source's goals)
+  evaluate_training_run:
+    matrix:
+      backbone: ${backbones}
+      variant: ${finetune.variants}
+      benchmark: ${evaluate.benchmarks}
+      training_seed: ${extra_training_seeds}
+    cmd: >-
+      python -m tasks.cli run-stage evaluate --backbone ${item.backbone} --variant ${item.variant}
+      --benchmark ${item.benchmark} --source ${evaluate.goal_source} --seed ${goals.seed}
+      --training-seed ${item.training_seed}
+    deps:
+      - models/policies/${item.benchmark}/${item.backbone}-${item.variant}-seed${item.training_seed}
+      - goals/index/${evaluate.goal_source}-${goals.seed}.json
+      - gift_core/data
+      - gift_core/encoders.py
+      - gift_core/evaluate.py
+      - gift_core/goals.py
+      - gift_core/injection.py
+      - gift_core/policies
+      - gift_core/sim
+      - lerobot_policy_gift
+      - tasks/evaluate.py
+    params:
+      - evaluate.settings
+      - evaluate.trials_per_task
+      - evaluate.seed_offset
+      - benchmarks.${item.benchmark}
+      - dataset.image_size
+    outs:
+      - metrics/evaluate/${item.backbone}-${item.variant}-seed${item.training_seed}-${item.benchmark}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
 
   # GIFT with evaluate.extra_goal_sources' goals (the editor's `ours` beside GT main results) on the full matrix
   evaluate_editor:
@@ -543,6 +610,8 @@ stages:
       - ablations
       - goal_quality
       - goals
+      - seed                    # the main run's, in the training-runs table
+      - extra_training_seeds
     outs:
       - reports/tables:
           cache: false

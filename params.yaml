@@ -4,6 +4,11 @@
 # Overlays: profiles/smoke.yaml (the test suite), profiles/paper.yaml (paper scale, not run here).
 profile: embedded
 seed: 0
+# More training runs of GIFT and its no-goal twin, e.g. [1]: each fine-tunes both again from the same base at
+# that seed and evaluates them on the test seeds; the report's training_runs tables pool them with run 0. One
+# run's GIFT - twin swung by up to 20 points between fine-tune seeds on Meta-World (README, "A second training
+# run"). None by default: a run costs every fine-tune and main-table evaluation of gift and baseline again.
+extra_training_seeds: []
 
 # Every benchmark of the matrix: its own demos, split, features and policies. The editor trains on
 # the triples of all of them (a mixed set, as in the paper's appendix A.2).

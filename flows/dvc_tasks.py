@@ -402,7 +402,16 @@ def ablation_targets(params: Params, family: str) -> list[str]:
         + ((main(ab)[1:] + [f"evaluate_ablation_goal_source@{s}" for s in ab.goal_sources] + editor(ab))
            if ab.goal_sources else []),
         "seeds": main(quality)[1:] + [f"evaluate_seed@{s}" for s in params.goals.extra_seeds],
+        # GIFT and its twin in every training run: the main matrix's, then extra_training_seeds'
+        "training_runs": [f"{stage}@{backbone}-{variant}-{benchmark}{suffix}"
+                          for stage, suffix in [("evaluate", ""), *(("evaluate_training_run", f"-{s}")
+                                                                    for s in params.extra_training_seeds)]
+                          for backbone in params.backbones for variant in params.finetune.variants
+                          for benchmark in params.evaluate.benchmarks],
     }
     if family not in families:
         raise ValueError(f"unknown ablation family {family!r}; valid: {sorted(families)}")
+    if family == "training_runs" and not params.extra_training_seeds:
+        raise ValueError("ablation family training_runs: extra_training_seeds is empty; set it in params.yaml "
+                         "(e.g. [1]) for further training runs of gift and baseline")
     return list(dict.fromkeys(families[family]))   # once each, where the two scopes meet

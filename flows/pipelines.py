@@ -98,7 +98,7 @@ def gift_pipeline(profile: str | None = None, targets: list[str] | None = None, 
 
 @flow(name="gift-ablation", flow_run_name=_flow_run_name(lambda p: f"ablation {p['family']}"), log_prints=True)
 def gift_ablation(family: str = "injection", profile: str | None = None) -> list[dict]:
-    """One ablation table (injection | modality | goal_quality | seeds), then the report."""
+    """One ablation table (injection | modality | goal_quality | seeds | training_runs), then the report."""
     return run_stages(ablation_targets(load_params(profile=profile), family) + ["report"], profile)
 
 

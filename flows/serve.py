@@ -20,7 +20,7 @@ from flows.pipelines import gift_ablation, gift_pipeline, gift_seeds
 from gift_core.config import ConfigError, require_applied
 from tasks.prefect_server import start_server, wait_for_server
 
-ABLATIONS = ("injection", "modality", "goal_quality")
+ABLATIONS = ("injection", "modality", "goal_quality", "training_runs")
 
 
 def deployments(profile: str | None = None) -> list:

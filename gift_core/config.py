@@ -295,6 +295,9 @@ class VideoParams(Section):
 class Params(Section):
     profile: str
     seed: int = Field(ge=0)
+    # more training runs of GIFT and its twin: fine-tuned again from the same base at these seeds (batch order,
+    # noise, injector init), evaluated with evaluate.goal_source's goals; the report pools them with run 0
+    extra_training_seeds: list[int] = []
     dataset: DatasetParams
     benchmarks: dict[str, BenchmarkParams] = Field(min_length=1)
     backbones: list[str] = Field(min_length=1)
@@ -384,6 +387,14 @@ class Params(Section):
                 raise ValueError(f"backbone_init: {backbone!r} is not in backbones {self.backbones}")
             if backbone in registered_names("mini family") and init != "scratch":
                 raise ValueError(f"backbone_init.{backbone}: the mini families start from scratch, got {init!r}")
+        training = self.extra_training_seeds
+        if self.seed in training or len(set(training)) != len(training) or min(training, default=0) < 0:
+            raise ValueError(f"extra_training_seeds: {training} must be distinct seeds >= 0 other than seed "
+                             f"({self.seed}), whose training run the main matrix already is")
+        missing = [v for v in ("gift", "baseline") if v not in self.finetune.variants or v not in self.evaluate.policies]
+        if training and missing:
+            raise ValueError(f"extra_training_seeds: the training runs compare gift with baseline; add {missing} to "
+                             "finetune.variants and evaluate.policies")
         evaluation, validation = self.evaluate.seed_offset, self.evaluate.validation_seed_offset
         if abs(evaluation - validation) < self.evaluate.trials_per_task:
             raise ValueError(f"evaluate.validation_seed_offset: seeds {validation}.. overlap the evaluation seeds "

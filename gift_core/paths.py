@@ -24,8 +24,15 @@ def features_dir(benchmark: str) -> Path:
     return DATA / "features" / benchmark
 
 
+def trained_variant(variant: str, training_seed: int | None = None) -> str:
+    """The name of one training run of a variant: `gift` (the main matrix's, at params `seed`), `gift-seed1`
+    (a run of `extra_training_seeds`). Its policy folder, metrics and evaluations go by this name."""
+    return variant if training_seed is None else f"{variant}-seed{training_seed}"
+
+
 def policy_dir(benchmark: str, backbone: str, variant: str) -> Path:
-    """Policies are trained per benchmark; variant "base" is the pretrained one, the others fine-tune it."""
+    """Policies are trained per benchmark; variant "base" is the pretrained one, the others fine-tune it
+    (`variant` may name a training run: trained_variant)."""
     return MODELS / "policies" / benchmark / f"{backbone}-{variant}"
 
 

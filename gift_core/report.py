@@ -20,6 +20,7 @@ import numpy as np
 from gift_core import stats
 from gift_core.config import setting_initials
 from gift_core.atomic import write_file
+from gift_core.paths import trained_variant
 from gift_core.stats import Interval
 
 matplotlib.use("Agg")
@@ -48,6 +49,7 @@ class Table:
     chart: dict[str, dict[str, dict[str, Value]]]   # panel -> group (x position) -> series (bar colour) -> value
     ylabel: str = "success rate (%)"
     scale: float = 100.0                             # chart values are fractions; plotted as percent
+    signed: bool = False                             # chart values are differences: both signs, a line at 0
     note: str = ""
 
     def markdown(self) -> str:
@@ -86,7 +88,8 @@ def load_evaluations(metrics_dir: Path, produced: set[str] | None = None, seeds:
             continue
         for setting, values in m["settings"].items():
             episodes = [e for e in m.get("episodes", []) if e["setting"] == setting]
-            runs[(m["backbone"], m["policy"], m["benchmark"], setting, m["source"], int(m["seed"]))] = {
+            policy = trained_variant(m["policy"], m.get("training_seed"))   # `gift`, or a further run `gift-seed1`
+            runs[(m["backbone"], policy, m["benchmark"], setting, m["source"], int(m["seed"]))] = {
                 **values, "trials_per_task": m["trials_per_task"], "episodes": episodes}
     return Evaluations(runs, ignored)
 
@@ -216,6 +219,53 @@ def _series(policy: str, source: str) -> str:
     if policy == "gift":
         return {"ours": "GIFT (editor goals)", "gt": "GIFT (GT goals)"}.get(source, f"GIFT ({source} goals)")
     return {"base": "base", "baseline": "fine-tune, no goal"}.get(policy, policy)
+
+
+def pooled_outcomes(episodes_by_run: list[tuple[list[dict], list[dict]]], setting: str,
+                    tasks: list[str]) -> np.ndarray | None:
+    """(2, tasks, trials): per seed, GIFT's and its twin's success averaged over the training runs (each run a
+    (GIFT episodes, twin episodes) pair, all on the same seeds), for a paired bootstrap over seeds. Its interval
+    covers the evaluation seeds given these runs; a few runs show the training spread, they do not estimate it."""
+    outcomes = stats.paired_outcomes([e for pair in episodes_by_run for e in pair], setting, tasks)
+    return None if outcomes is None else np.stack([outcomes[0::2].mean(axis=0), outcomes[1::2].mean(axis=0)])
+
+
+def training_runs(runs: dict, backbones: list[str], benchmark: str, settings: list[str], tasks: list[str],
+                  source: str, seed: int, training_seeds: list[int]) -> Table:
+    """GIFT minus its no-goal twin in each training run (`training_seeds[0]`: the main matrix's, then the extra
+    runs, `gift-seed1`...), then pooled over the runs found: the success gain with the training luck shown."""
+    names = [(training_seeds[0], None), *((s, s) for s in training_seeds[1:])]
+    header = ["Setting", "Backbone", *(f"run seed {s}: GIFT − twin" for s, _ in names),
+              "pooled GIFT", "pooled twin", "pooled GIFT − twin", "runs pooled"]
+    rows, chart = [], {}
+    for setting in settings:
+        panel = f"{setting_initials(setting)} GIFT − twin, Avg."
+        for backbone in backbones:
+            pairs, cells = [], []
+            for label, extra in names:
+                gift, twin = (find_run(runs, backbone, trained_variant(v, extra), benchmark, setting, source, seed)
+                              for v in ("gift", "baseline"))
+                value = difference_values(gift, twin, setting, tasks)[-1] if gift and twin else None
+                if value is not None:
+                    pairs.append((gift["episodes"], twin["episodes"]))
+                    _chart_row(chart, [panel], backbone, f"run seed {label}", [value])
+                cells.append(cell(value, signed=True))
+            pooled = pooled_outcomes(pairs, setting, tasks) if pairs else None
+            if pooled is None:
+                rows.append([setting_initials(setting), backbone, *cells, "n/a", "n/a", "n/a", "0"])
+                continue
+            gift_mean, twin_mean = stats.average_intervals(pooled)
+            difference = stats.difference_interval(pooled, 0, 1)
+            _chart_row(chart, [panel], backbone, "pooled", [difference])
+            rows.append([setting_initials(setting), backbone, *cells, cell(gift_mean), cell(twin_mean),
+                         cell(difference, signed=True), str(len(pairs))])
+    title = (f"Training runs on {benchmark}: GIFT (`{source}` goals) minus its no-goal twin, average over tasks, "
+             f"per fine-tune seed and pooled")
+    note = (INTERVAL_NOTE + " Each run fine-tunes GIFT and its twin again from the same base (extra_training_seeds). "
+            "Pooled: per seed, a policy's success averaged over the runs; its interval covers the evaluation seeds "
+            "given these runs, not a new training run.")
+    return Table(f"training_runs_{benchmark}", title, header, rows, chart, ylabel="GIFT − twin (points)",
+                 signed=True, note=note)
 
 
 def _variant_table(name: str, title: str, runs: dict, rows_spec: list[tuple[str, ...]], backbone: str,
@@ -469,7 +519,9 @@ def bar_chart(table: Table, path: Path) -> Path | None:
         ax.set_xticks(range(len(groups)), list(groups), fontsize=7)
         ax.set_title(panel, fontsize=9)
         ax.tick_params(axis="y", labelsize=7)
-        if table.scale == 100.0:
+        if table.signed:
+            ax.axhline(0.0, color="black", linewidth=0.6)
+        elif table.scale == 100.0:
             ax.set_ylim(0, 100)
     for ax in axes.flat[len(panels):]:
         ax.set_visible(False)

@@ -126,6 +126,7 @@ def run_stage(
     seed: Optional[int] = typer.Option(None),
     seeds: Optional[str] = typer.Option(None, help="evaluate, goals: `evaluation` (default) or `validation` seeds; "
                                         "goal_info: `held_out` (default) or `validation`"),
+    training_seed: Optional[int] = typer.Option(None, help="finetune, evaluate: the run of extra_training_seeds"),
     params_file: Optional[str] = typer.Option(None, "--params", help="params.yaml to load (default: ./params.yaml)"),
     profile: Optional[str] = typer.Option(None, help="overlay profiles/<name>.yaml (default: $GIFT_PROFILE)"),
 ):
@@ -135,7 +136,8 @@ def run_stage(
     _limit_threads()
     _exit_on_sigterm(stop_group_once_orphaned=True)
     options = {k: v for k, v in dict(backbone=backbone, variant=variant, benchmark=benchmark, setting=setting,
-                                     source=source, seed=seed, seeds=seeds).items() if v is not None}
+                                     source=source, seed=seed, seeds=seeds,
+                                     training_seed=training_seed).items() if v is not None}
     try:
         if api_configured():   # a flow run named and tagged by the stage, under the pipeline's flow run
             result = run_stage_flow(name, options, lambda: function(params, **options))

@@ -68,21 +68,28 @@ def goal_index(source: str, seed: int, seeds: str) -> Path:
 
 @task(name="evaluate")
 def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source: str, seed: int,
-             setting: str | None = None, seeds: str = "evaluation") -> dict:
+             setting: str | None = None, seeds: str = "evaluation", training_seed: int | None = None) -> dict:
     """Roll out one policy on one benchmark, in `setting` or else every setting of the benchmark's.
 
     `seeds`: the `evaluation` (test) range, or the `validation` range recipes are chosen on; a validation
-    run writes its metrics to metrics/evaluate_validation/, apart from the test runs the report reads."""
+    run writes its metrics to metrics/evaluate_validation/, apart from the test runs the report reads.
+    `training_seed`: the fine-tune of that extra training run (paths.trained_variant) instead of the main one."""
     if variant != "base" and variant not in params.variants:
         raise ValueError(f"unknown policy variant {variant!r}; valid: ['base', *{sorted(params.variants)}]")
+    if training_seed is not None and (variant == "base" or training_seed not in params.extra_training_seeds):
+        raise ValueError(f"training seed {training_seed}: needs a fine-tuned variant (not {variant!r}) and one of "
+                         f"extra_training_seeds {params.extra_training_seeds}")
     uses_goal = variant != "base" and params.variants[variant].goal
     settings = [setting] if setting else params.settings_of(benchmark)
-    name = evaluation_name(backbone, variant, benchmark, source, seed)
+    run = paths.trained_variant(variant, training_seed)
+    name = evaluation_name(backbone, run, benchmark, source, seed)
     folder = paths.metrics_folder("evaluate", seeds)
     specs = rollouts.eval_specs(benchmark, benchmark_spec(params, benchmark).task_families, settings,
                                 params.evaluate.trials_per_task, params.seed_offset_of(seeds))
     # goal_source: the goals of the table this run belongs to (base and baseline runs read none: uses_goal)
-    tags = {"backbone": backbone, "variant": variant, "benchmark": benchmark, "settings": ",".join(settings),
+    trained_at = params.seed if training_seed is None else training_seed
+    tags = {"backbone": backbone, "variant": variant, "training_seed": str(trained_at), "benchmark": benchmark,
+            "settings": ",".join(settings),
             "goal_source": source, "uses_goal": str(uses_goal).lower(), "goal_seed": str(seed), "eval_seeds": seeds}
     with stage_run(params, "evaluate", f"{folder}-{name}", tags=tags,
                    log_params={"trials_per_task": params.evaluate.trials_per_task}):
@@ -91,9 +98,10 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
             goals = load_goals(goal_index(source, seed, seeds), paths.goal_set_cache(source, seed, seeds))
             goals = {s.key: goals[s.key] for s in specs}
         started = time.perf_counter()
-        summary = run_rollouts(params, str(paths.policy_dir(benchmark, backbone, variant)), specs, goals)
+        summary = run_rollouts(params, str(paths.policy_dir(benchmark, backbone, run)), specs, goals)
         metrics = {
-            "backbone": backbone, "policy": variant, "benchmark": benchmark, "source": source, "seed": seed,
+            "backbone": backbone, "policy": variant, "training_seed": training_seed, "benchmark": benchmark,
+            "source": source, "seed": seed,
             "uses_goal": uses_goal, "seeds": seeds, "trials_per_task": params.evaluate.trials_per_task,
             "wall_seconds": time.perf_counter() - started,
             "settings": {s: setting_metrics([r for r in summary["records"] if r["setting"] == s], s)

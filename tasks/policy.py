@@ -62,26 +62,32 @@ def pretrain(params: Params, backbone: str, benchmark: str) -> dict:
 
 
 @task(name="finetune")
-def finetune(params: Params, backbone: str, variant: str, benchmark: str) -> dict:
+def finetune(params: Params, backbone: str, variant: str, benchmark: str, training_seed: int | None = None) -> dict:
+    """Fine-tune `variant` from the base; `training_seed`: one of params' extra_training_seeds, a further
+    training run (`gift-seed1`, paths.trained_variant) beside the main matrix's at params `seed`."""
     if variant not in params.variants:
         raise ValueError(f"unknown variant {variant!r}; defined: {sorted(params.variants)}")
+    if training_seed is not None and training_seed not in params.extra_training_seeds:
+        raise ValueError(f"training seed {training_seed} is not in extra_training_seeds "
+                         f"{params.extra_training_seeds} (the main run's seed {params.seed} needs none)")
     budget = params.finetune_of(benchmark)
     spec = params.variants[variant]
-    with stage_run(params, "finetune", f"finetune-{backbone}-{variant}-{benchmark}",
-                   tags={"backbone": backbone, "variant": variant, "benchmark": benchmark},
+    seed = params.seed if training_seed is None else training_seed
+    run = paths.trained_variant(variant, training_seed)
+    with stage_run(params, "finetune", f"finetune-{backbone}-{run}-{benchmark}",
+                   tags={"backbone": backbone, "variant": variant, "benchmark": benchmark, "training_seed": str(seed)},
                    log_params={"finetune": budget.model_dump(), "variant": spec.model_dump()}):
-        base_dir, out = paths.policy_dir(benchmark, backbone, "base"), paths.policy_dir(benchmark, backbone, variant)
+        base_dir, out = paths.policy_dir(benchmark, backbone, "base"), paths.policy_dir(benchmark, backbone, run)
         if backbone in LEROBOT_BACKBONES:
             lora = budget.lora.get(backbone)
             result = train.finetune_lerobot(base_dir, spec, paths.dataset_dir(benchmark), _train_split(benchmark),
-                                            budget, out, seed=params.seed,
-                                            lora=lora.gift_fields() if lora else None)
+                                            budget, out, seed=seed, lora=lora.gift_fields() if lora else None)
         else:
             episodes = train_episodes(benchmark, images=False)   # features are cached
             result = train.finetune(base_dir, spec, episodes, load_features(paths.features_dir(benchmark)),
-                                    budget, out, seed=params.seed)
+                                    budget, out, seed=seed)
         _log_losses(result.losses)
-        _write_loss_curve(paths.METRICS / "finetune" / f"{benchmark}-{backbone}-{variant}-loss.csv", result.losses)
+        _write_loss_curve(paths.METRICS / "finetune" / f"{benchmark}-{backbone}-{run}-loss.csv", result.losses)
         base, tuned = load_policy(base_dir), load_policy(out)
         params_base = sum(p.numel() for p in base.parameters())
         params_total = sum(p.numel() for p in tuned.parameters())
@@ -89,6 +95,6 @@ def finetune(params: Params, backbone: str, variant: str, benchmark: str) -> dic
         metrics = {"steps": result.steps, "final_loss": result.losses[-1] if result.losses else None,
                    "seconds": result.seconds, "precision": _log_precision(result), "params_base": params_base,
                    "params_extra": params_total - params_base,
-                   "params_trainable": trainable}
-        write_metrics(paths.metrics_path("finetune", f"{benchmark}-{backbone}-{variant}"), metrics)
+                   "params_trainable": trainable, "training_seed": seed}
+        write_metrics(paths.metrics_path("finetune", f"{benchmark}-{backbone}-{run}"), metrics)
         return metrics

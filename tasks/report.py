@@ -59,6 +59,11 @@ def build_tables(params: Params, runs: dict, goal_info: list[dict] | None = None
     tables = [report.main_results(runs, params.backbones, params.evaluate.policies, b, params.settings_of(b),
                                   params.benchmarks[b].task_families, source, seed)
               for b in params.evaluate.benchmarks]
+    if params.extra_training_seeds:   # GIFT - twin per training run, and pooled
+        tables += [report.training_runs(runs, params.backbones, b, params.settings_of(b),
+                                        params.benchmarks[b].task_families, source, seed,
+                                        [params.seed, *params.extra_training_seeds])
+                   for b in params.evaluate.benchmarks]
     tables += [
         report.injection_ablation(runs, ab.backbone, ab.benchmark, ab.setting, tasks, source, seed),
         report.modality_ablation(runs, ab.backbone, ab.benchmark, ab.setting, tasks, source, seed,

@@ -26,8 +26,9 @@ from gift_core.config import Params
 PARENT_ENV = "GIFT_MLFLOW_PARENT_RUN"
 # Tags that are also params, so the compare view can plot and group by them. One vocabulary with the
 # Prefect tags (tasks/stage_flows.py): goal_source / goal_seed (the goals a run reads or makes), data_seed
-# (the demonstrations' seed), eval_seeds (`evaluation` or `validation`: the rollout seed range).
-AXES = ("backbone", "variant", "benchmark", "goal_source", "goal_seed", "eval_seeds", "uses_goal")
+# (the demonstrations' seed), eval_seeds (`evaluation` or `validation`: the rollout seed range), training_seed
+# (the fine-tune's seed: params `seed` or one of extra_training_seeds).
+AXES = ("backbone", "variant", "training_seed", "benchmark", "goal_source", "goal_seed", "eval_seeds", "uses_goal")
 
 # MLflow 3's saved views are experiment tags (`mlflow.sharedViewState.<key>`, the UI's "Save as new view").
 # gift's: the run name column wide enough for a stage run's name, and the columns that tell stage runs apart

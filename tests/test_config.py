@@ -170,6 +170,16 @@ def test_validation_seeds_are_apart_from_the_evaluation_seeds():
         validate_params(raw)
 
 
+def test_extra_training_seeds_are_new_distinct_seeds_of_gift_and_its_twin():
+    assert validate_params(deep_merge(RAW, {"extra_training_seeds": [1, 2]})).extra_training_seeds == [1, 2]
+    for seeds in ([RAW["seed"]], [1, 1], [-1]):
+        with pytest.raises(ConfigError, match=r"extra_training_seeds: .*distinct seeds >= 0 other than seed"):
+            validate_params(deep_merge(RAW, {"extra_training_seeds": seeds}))
+    no_twin = deep_merge(RAW, {"extra_training_seeds": [1], "finetune": {"variants": ["gift"]}})
+    with pytest.raises(ConfigError, match=r"extra_training_seeds: .*add \['baseline'\]"):
+        validate_params(no_twin)
+
+
 def test_benchmark_names_are_checked():
     raw = deep_merge(RAW, {"benchmarks": {"tabletop": RAW["benchmarks"]["tabletop"], "simpler": {
         "task_families": ["x"], "episodes_per_task": 2}}})

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 import yaml
 
@@ -231,3 +232,48 @@ def test_a_benchmark_budget_reaches_its_training_stages(smoke, tmp_path):
           "gift", "--benchmark", "tabletop"], repo, env)
     metrics = json.loads((repo / "metrics" / "finetune" / "tabletop-mini-cogact-gift.json").read_text())
     assert metrics["steps"] == 3
+
+
+def test_an_extra_training_run_fine_tunes_gift_and_its_twin_again_and_the_report_pools_them(smoke, tmp_path):
+    """extra_training_seeds: [1] adds a fine-tune and a test evaluation of gift and baseline at fine-tune seed 1,
+    from the same base; the main matrix's stay as they are. The training-runs table shows GIFT − twin in each run
+    (run 0's is the main table's) and pooled over both, from the four runs' episodes."""
+    from gift_core import stats
+    from gift_core.config import load_params
+    from smoke_repo import copy_finished_repo
+    from tasks.policy import finetune
+
+    repo = tmp_path / "repo"
+    copy_finished_repo(smoke["repo"], repo)
+    env = {**smoke["server_env"], "PYTHONPATH": str(repo), "PREFECT_HOME": str(repo / ".prefect")}
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    params["extra_training_seeds"] = [1]
+    (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    changed = {stage.split(":")[-1] for stage in json.loads(_run(["dvc", "status", "--json"], repo, env).stdout)}
+    new = {f"{stage}@mini-cogact-{variant}-tabletop-1" for stage in ("finetune_training_run", "evaluate_training_run")
+           for variant in ("gift", "baseline")}
+    assert new <= changed and "report" in changed, changed
+    assert not any(s.startswith(("pretrain@", "finetune@", "evaluate@")) for s in changed), changed
+    with pytest.raises(ValueError, match=r"training seed 2 is not in extra_training_seeds \[1\]"):
+        finetune.fn(load_params(repo / "params.yaml"), "mini-cogact", "gift", "tabletop", training_seed=2)
+
+    _run(["dvc", "repro", "report"], repo, env)
+    record = json.loads((repo / "metrics" / "finetune" / "tabletop-mini-cogact-gift-seed1.json").read_text())
+    assert record["training_seed"] == 1
+    weights = [(repo / "models" / "policies" / "tabletop" / f"mini-cogact-{name}" / "model.safetensors").read_bytes()
+               for name in ("gift", "gift-seed1")]
+    assert weights[0] != weights[1]          # another fine-tune, not a copy
+
+    def episodes(policy: str) -> list[dict]:
+        path = repo / "metrics" / "evaluate" / f"mini-cogact-{policy}-tabletop-gt-42.json"
+        return json.loads(path.read_text())["episodes"]
+
+    tasks = params["benchmarks"]["tabletop"]["task_families"]
+    [row] = markdown_rows((repo / "reports" / "tables" / "training_runs_tabletop.md").read_text())
+    main = {r[1]: r[-1] for r in markdown_rows((repo / "reports" / "tables" / "main_tabletop.md").read_text())}
+    assert row[:3] == ["VM", "mini-cogact", main["Δ mini-cogact: GIFT (GT goals) − fine-tune, no goal"]]
+    each = [stats.paired_outcomes([episodes(p)], "visual_matching", tasks)[0]
+            for p in ("gift", "baseline", "gift-seed1", "baseline-seed1")]
+    pooled = np.stack([(each[0] + each[2]) / 2, (each[1] + each[3]) / 2])
+    assert row[-2:] == [stats.difference_interval(pooled, 0, 1).percent(signed=True), "2"]
+    assert (repo / "reports" / "figures" / "training_runs_tabletop.png").stat().st_size > 1000

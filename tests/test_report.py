@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
-from gift_core import report, stats
+from gift_core import paths, report, stats
 from gift_core.config import setting_initials
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -410,3 +410,41 @@ def test_the_overhead_table_reads_the_goal_quality_setting():
     assert params.goal_quality.setting == "visual_matching"
     overhead = next(t for t in build_tables(params, {}) if t.name == "overhead")
     assert report.SETTING_NAMES["visual_matching"] in overhead.title
+
+
+def test_the_training_runs_table_pools_gift_and_its_twin_over_fine_tune_seeds(tmp_path):
+    """Each extra training run's evaluation (`training_seed` in its record) is read as `gift-seed1`; the table
+    shows GIFT − twin per run, then pooled: per seed, each policy's success averaged over the runs, paired."""
+    directory = tmp_path / "evaluate"
+    written = {}
+    for run, shift in ((None, 0.0), (1, -0.3)):
+        for policy, rng_seed in (("gift", 1), ("baseline", 2)):
+            rates = {t: min(1.0, max(0.0, r + (shift if policy == "gift" else 0.0)))
+                     for t, r in RATES[policy].items()}
+            name = f"mc-{paths.trained_variant(policy, run)}-tabletop-gt-42.json"
+            metrics = write_evaluation(directory, "mc", policy, "gt", rates, rng_seed=rng_seed + 10 * (run or 0),
+                                       settings=["visual_matching"], name=name)
+            if run is not None:
+                metrics["training_seed"] = run
+                (directory / name).write_text(json.dumps(metrics))
+            written[(policy, run)] = metrics["episodes"]
+    runs = report.load_evaluations(directory).runs
+    assert ("mc", "gift-seed1", "tabletop", "visual_matching", "gt", 42) in runs
+    table = report.training_runs(runs, ["mc"], "tabletop", ["visual_matching"], TASKS, "gt", 42, [0, 1])
+    [row] = table.rows
+    per_run = [stats.difference_interval(stats.paired_outcomes([written[("gift", r)], written[("baseline", r)]],
+                                                               "visual_matching", TASKS), 0, 1) for r in (None, 1)]
+    assert row[2:4] == [v.percent(signed=True) for v in per_run]
+    assert per_run[0].estimate > 0 > per_run[1].estimate          # the runs disagree, as the README's did
+    each = [stats.paired_outcomes([written[(p, r)]], "visual_matching", TASKS)[0]
+            for r in (None, 1) for p in ("gift", "baseline")]
+    pooled = np.stack([(each[0] + each[2]) / 2, (each[1] + each[3]) / 2])
+    gift, twin = stats.average_intervals(pooled)
+    assert row[4:] == [gift.percent(), twin.percent(), stats.difference_interval(pooled, 0, 1).percent(signed=True),
+                       "2"]
+    assert table.chart["VM GIFT − twin, Avg."]["mc"].keys() == {"run seed 0", "run seed 1", "pooled"}
+    assert report.bar_chart(table, tmp_path / "training_runs.png").stat().st_size > 1000   # negative bars plot
+    (directory / "mc-baseline-seed1-tabletop-gt-42.json").unlink()   # a run not yet evaluated: left out
+    [row] = report.training_runs(report.load_evaluations(directory).runs, ["mc"], "tabletop", ["visual_matching"],
+                                 TASKS, "gt", 42, [0, 1]).rows
+    assert row[3] == "n/a" and row[-1] == "1" and row[-2] == per_run[0].percent(signed=True)

@@ -90,6 +90,38 @@ def test_each_ablation_deployment_runs_stages_of_the_dvc_yaml_on_its_own_benchma
     assert "evaluate_ablation_goal_source@degraded" in ablation_targets(params, "goal_quality")
 
 
+def test_the_training_runs_deployment_runs_gift_and_its_twin_in_every_training_run(tmp_path):
+    """`gift-ablation/training-runs`: the main matrix's gift and baseline evaluations and, per extra training
+    seed, those of the runs fine-tuned at it; every name a stage DVC resolves from params with that seed. With
+    no extra seed it fails naming the key."""
+    import shutil
+    import subprocess
+
+    import yaml
+    from dvc.repo import Repo
+
+    from flows.dvc_tasks import ablation_targets
+    from gift_core.config import load_params, validate_params
+
+    root = Path(__file__).resolve().parent.parent
+    with pytest.raises(ValueError, match="extra_training_seeds is empty"):
+        ablation_targets(load_params(root / "params.yaml"), "training_runs")
+    raw = yaml.safe_load((root / "params.yaml").read_text())
+    raw["extra_training_seeds"] = [1]
+    params = validate_params(raw)
+    subprocess.run(["dvc", "init", "--no-scm", "-q"], cwd=tmp_path, check=True)
+    shutil.copy(root / "dvc.yaml", tmp_path)
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
+    with Repo(str(tmp_path)) as repo:   # addressed from the working directory: `<path>/dvc.yaml:<name>`
+        commands = {stage.addressing.split(":")[-1]: stage.cmd for stage in repo.index.stages}
+    targets = ablation_targets(params, "training_runs")
+    pairs = len(params.backbones) * len(params.finetune.variants) * len(params.evaluate.benchmarks)
+    assert set(targets) <= set(commands) and len(set(targets)) == 2 * pairs, set(targets) - set(commands)
+    reruns = [t for t in targets if t.startswith("evaluate_training_run@")]
+    assert len(reruns) == pairs and all("--training-seed 1" in commands[t] for t in reruns)
+    assert f"finetune_training_run@mini-cogact-gift-{params.evaluate.benchmarks[0]}-1" in commands
+
+
 def test_an_ablation_deployment_names_each_stage_once_where_the_two_scopes_meet():
     """Where the ablations and the goal-quality tables share benchmark and backbone, the goal-quality family's
     GIFT run and its editor-goal run are in both scopes: named once each."""

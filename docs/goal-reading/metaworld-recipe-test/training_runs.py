@@ -1,18 +1,16 @@
 """GIFT minus its twin over training runs of one recipe (README, "A second training run"): each folder holds one
 run's test-seed records laid out as 3000-steps/ (evaluate/, goal_info_held_out/); every run was evaluated on
-the same seeds, so episodes pair by (task, seed) across policies and runs. Per run, then pooled: a policy's
-outcome on a seed is its mean over the runs, and the paired bootstrap resamples seeds (per task) as the
-report's, so the pooled interval covers the evaluation seeds given these runs, not a new training run.
+the same seeds, so episodes pair by (task, seed) across policies and runs. Per run, then pooled as the report's
+training-runs table pools (gift_core.report.pooled_outcomes): a policy's outcome on a seed is its mean over the
+runs, the paired bootstrap resamples seeds per task; the interval covers the evaluation seeds given these runs.
 `python docs/goal-reading/metaworld-recipe-test/training_runs.py FOLDER FOLDER ...`"""
 import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
-from gift_core.report import _interval_cell, goal_information_summary  # noqa: E402
-from gift_core.stats import difference_interval, paired_outcomes  # noqa: E402
+from gift_core.report import _interval_cell, goal_information_summary, pooled_outcomes  # noqa: E402
+from gift_core.stats import difference_interval  # noqa: E402
 
 FOLDERS = [Path(f) for f in sys.argv[1:]]
 POLICIES = ("gift", "baseline")
@@ -20,10 +18,9 @@ GROUPS = {"reach + push": ["reach-v3", "push-v3"],
           "4 tasks": ["reach-v3", "button-press-topdown-v3", "drawer-open-v3", "push-v3"]}
 
 
-def outcomes(folder: Path, backbone: str, tasks: list[str]) -> np.ndarray:
-    runs = [json.loads((folder / "evaluate" / f"{backbone}-{v}-metaworld-gt-42.json").read_text())["episodes"]
-            for v in POLICIES]
-    return paired_outcomes(runs, "visual_matching", tasks)
+def episodes(folder: Path, backbone: str) -> tuple[list[dict], list[dict]]:
+    return tuple(json.loads((folder / "evaluate" / f"{backbone}-{v}-metaworld-gt-42.json").read_text())["episodes"]
+                 for v in POLICIES)
 
 
 backbones = sorted({p.name.split("-gift-")[0] for p in (FOLDERS[0] / "evaluate").glob("*-gift-metaworld-gt-42.json")})
@@ -32,11 +29,12 @@ print("| backbone | tasks | " + " | ".join(f"run {i}: GIFT / twin / GIFT - twin"
 print("| --- | --- | " + " | ".join("---" for _ in FOLDERS) + " | --- |")
 for backbone in backbones:
     for group, tasks in GROUPS.items():
-        per_run = [outcomes(f, backbone, tasks) for f in FOLDERS]
+        pairs = [episodes(f, backbone) for f in FOLDERS]
+        per_run = [pooled_outcomes([pair], "visual_matching", tasks) for pair in pairs]
         if len({o.shape for o in per_run}) != 1:
             raise SystemExit(f"{backbone} {group}: the runs were not evaluated on the same seeds")
         cells = []
-        for o in per_run + [np.mean(per_run, axis=0)]:
+        for o in per_run + [pooled_outcomes(pairs, "visual_matching", tasks)]:
             cells.append(f"{100 * o[0].mean():.1f} / {100 * o[1].mean():.1f} / "
                          f"{difference_interval(o, 0, 1).percent(True)}")
         print(f"| {backbone} | {group} | " + " | ".join(cells) + " |")
