@@ -408,7 +408,7 @@ def overhead(runs: dict, finetunes: dict[str, dict], goal_stats: dict, backbones
     return Table("overhead", title, header, rows, chart, ylabel="seconds per episode", scale=1.0)
 
 
-def _interval_cell(value: dict | None, scale: float = 1.0, digits: int = 1) -> str:
+def interval_cell(value: dict | None, scale: float = 1.0, digits: int = 1) -> str:
     """`12.3 [10.1, 14.5]` from a stored interval {estimate, low, high}; n/a when missing or undefined."""
     if not value or value.get("estimate") is None or not np.isfinite(value["estimate"]):
         return "n/a"
@@ -427,11 +427,11 @@ def edit_quality_table(quality: dict) -> Table:
         place = q.get("placement") or {}
         tolerance = place.get("tolerance_px", tolerance)
         rows.append([source, f"{q['psnr']:.2f}", f"{q['ssim']:.3f}", f"{q['feature_cosine']:.3f}",
-                     _interval_cell(place.get("named_error")), _interval_cell(place.get("other_error")),
-                     _interval_cell(place.get("task_mean_error")), _interval_cell(place.get("within_tolerance"), 100.0),
-                     _interval_cell(place.get("moved_named"), 100.0),
+                     interval_cell(place.get("named_error")), interval_cell(place.get("other_error")),
+                     interval_cell(place.get("task_mean_error")), interval_cell(place.get("within_tolerance"), 100.0),
+                     interval_cell(place.get("moved_named"), 100.0),
                      "n/a" if place.get("found") is None else f"{100.0 * place['found']:.0f}",
-                     _interval_cell(q.get("functional"), digits=2)])
+                     interval_cell(q.get("functional"), digits=2)])
         chart.setdefault("SSIM", {}).setdefault("", {})[source] = q["ssim"]
         chart.setdefault("MobileNetV2 cosine", {}).setdefault("", {})[source] = q["feature_cosine"]
         if place.get("within_tolerance"):
@@ -462,7 +462,7 @@ def goal_information(results: list[dict]) -> Table:
         for policy, e in r["policies"].items():
             interval = e.get("ratios", {}).get("shuffled_over_true")
             if interval:
-                ratio = _interval_cell(interval, digits=3)
+                ratio = interval_cell(interval, digits=3)
             else:   # a result written before goal_info kept its intervals
                 ratio = f"{e['shuffled'] / e['true']:.3f}" if e["true"] > 0 else "n/a"
             rows.append([r["benchmark"], r["backbone"], policy, f"{e['true']:.4f}", f"{e['shuffled']:.4f}",
@@ -580,7 +580,7 @@ def goal_dependent_average(results: list[dict]) -> dict:
 
 def goal_dependent_table(average: dict) -> Table:
     """goal_dependent_average as a table: one row per backbone and policy."""
-    rows = [[backbone, policy, ", ".join(v["tasks"]), _interval_cell(v, digits=3), str(v["episodes"])]
+    rows = [[backbone, policy, ", ".join(v["tasks"]), interval_cell(v, digits=3), str(v["episodes"])]
             for backbone, policies in average.items() for policy, v in policies.items()]
     chart = {"goal-dependent tasks": {backbone: {policy: Interval(v["estimate"], v["low"], v["high"])
                                                  for policy, v in policies.items()}

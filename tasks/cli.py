@@ -19,21 +19,10 @@ from typing import Optional
 import typer
 
 from gift_core.config import ConfigError, load_params, require_applied
+from tasks.stage_env import QUIET_WARNINGS, STAGE_ENV
 from tasks.stage_flows import api_configured, run_stage_flow
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
-
-# the environment every stage runs with: the Makefile exports the same; outside make these are the defaults
-STAGE_ENV = {
-    "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl", "HF_HUB_OFFLINE": "1", "TRANSFORMERS_OFFLINE": "1",
-    "PREFECT_HOME": os.path.join(os.getcwd(), ".prefect"), "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
-    "PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS": "120",   # Prefect's 20 s timed out on 2 loaded cores
-    "PREFECT_LOGGING_LEVEL": "INFO", "PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL": "WARNING",
-    "MLFLOW_ALLOW_FILE_STORE": "true",
-}
-# third-party deprecation notices a user can do nothing about: (start of the message, category)
-QUIET_WARNINGS = (("Support for Transformers < 5.6 is deprecated", FutureWarning),)   # peft, on lerobot's pin
-STAGE_ENV["PYTHONWARNINGS"] = ",".join(f"ignore:{message}:{category.__name__}" for message, category in QUIET_WARNINGS)
 
 
 @app.callback()

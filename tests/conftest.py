@@ -6,13 +6,13 @@ from contextlib import contextmanager
 
 import pytest
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+from tasks.stage_env import STAGE_ENV  # noqa: E402  (standard library only)
+
 os.environ["HF_HUB_OFFLINE"] = "1"
 os.environ["TRANSFORMERS_OFFLINE"] = "1"
-os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
-os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")   # as the Makefile: loaded cores
-os.environ.setdefault("MLFLOW_ALLOW_FILE_STORE", "true")
+for key in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "PREFECT_SERVER_ANALYTICS_ENABLED",
+            "PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "MLFLOW_ALLOW_FILE_STORE"):   # the stages' values
+    os.environ.setdefault(key, STAGE_ENV[key])
 if os.environ.get("PYTEST_XDIST_WORKER") and os.environ.get("PREFECT_HOME"):   # a Prefect database per worker
     os.environ["PREFECT_HOME"] = os.path.join(os.environ["PREFECT_HOME"], os.environ["PYTEST_XDIST_WORKER"])
     os.makedirs(os.environ["PREFECT_HOME"], exist_ok=True)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
-from gift_core.report import _interval_cell  # noqa: E402
+from gift_core.report import interval_cell  # noqa: E402
 from gift_core.stats import (average_intervals, bootstrap_task_means, difference_interval,  # noqa: E402
                              paired_outcomes, percentile_interval)
 
@@ -45,7 +45,7 @@ for path in sorted((HERE / "evaluate").glob("*-gift-metaworld-ours-42.json")):
         if point_gt > 0:
             with np.errstate(divide="ignore", invalid="ignore"):
                 ratio = percentile_interval(point_ours / point_gt, np.where(gain_gt > 0, gain_ours / gain_gt, -np.inf))
-            recovery = _interval_cell(dataclasses.asdict(ratio), digits=2)
+            recovery = interval_cell(dataclasses.asdict(ratio), digits=2)
         else:
             recovery = "n/a (no GT gain)"
         print(f"| {backbone} | {group} | {rates[0].percent()} | {rates[1].percent()} | {rates[2].percent()} | "

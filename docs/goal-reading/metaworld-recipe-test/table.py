@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
-from gift_core.report import _interval_cell, goal_information_summary  # noqa: E402
+from gift_core.report import interval_cell, goal_information_summary  # noqa: E402
 from gift_core.stats import average_intervals, difference_interval, paired_outcomes, wilson  # noqa: E402
 
 HERE = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).parent
@@ -39,4 +39,4 @@ for backbone in backbones:
     path = HERE / "goal_info_held_out" / f"metaworld-{backbone}.json"
     if path.exists():
         g = goal_information_summary(json.loads(path.read_text())["policies"]["gift"], "metaworld")
-        print(f"| {backbone} | " + " | ".join(_interval_cell(g[k], digits=3) for k in ("goal_dependent", "all")) + " |")
+        print(f"| {backbone} | " + " | ".join(interval_cell(g[k], digits=3) for k in ("goal_dependent", "all")) + " |")

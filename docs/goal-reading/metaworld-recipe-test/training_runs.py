@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
-from gift_core.report import _interval_cell, goal_information_summary, pooled_outcomes  # noqa: E402
+from gift_core.report import interval_cell, goal_information_summary, pooled_outcomes  # noqa: E402
 from gift_core.stats import difference_interval  # noqa: E402
 
 FOLDERS = [Path(f) for f in sys.argv[1:]]
@@ -46,5 +46,5 @@ for backbone in backbones:
     for f in FOLDERS:
         path = f / "goal_info_held_out" / f"metaworld-{backbone}.json"
         summary = goal_information_summary(json.loads(path.read_text())["policies"]["gift"], "metaworld")
-        cells.append(_interval_cell(summary["goal_dependent"], digits=3))
+        cells.append(interval_cell(summary["goal_dependent"], digits=3))
     print(f"| {backbone} | " + " | ".join(cells) + " |")
