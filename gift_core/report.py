@@ -1,7 +1,8 @@
 """Paper-layout tables and bar charts, built only from the metrics files the stages wrote.
 
 Evaluation metrics (metrics/evaluate/<backbone>-<policy>-<benchmark>-<source>-<seed>.json) hold backbone,
-policy, benchmark, source, seed, seeds (the seed range: evaluation), trials_per_task and, per setting:
+policy (its folder's name: a variant, or a further training run's `gift-seed1`), variant, training_seed (the
+fine-tune's), benchmark, source, seed, seeds (the seed range: evaluation), trials_per_task and, per setting:
 success {task: rate}, success_mean, episode_length {task: mean}, mean_episode_length, step_latency_ms,
 episode_seconds; and the per-episode records `episodes` [{task, setting, seed, success, length}], from
 which the intervals are computed (gift_core.stats: Wilson per task, paired bootstrap over seeds for averages
@@ -88,8 +89,7 @@ def load_evaluations(metrics_dir: Path, produced: set[str] | None = None, seeds:
             continue
         for setting, values in m["settings"].items():
             episodes = [e for e in m.get("episodes", []) if e["setting"] == setting]
-            policy = trained_variant(m["policy"], m.get("training_seed"))   # `gift`, or a further run `gift-seed1`
-            runs[(m["backbone"], policy, m["benchmark"], setting, m["source"], int(m["seed"]))] = {
+            runs[(m["backbone"], m["policy"], m["benchmark"], setting, m["source"], int(m["seed"]))] = {
                 **values, "trials_per_task": m["trials_per_task"], "episodes": episodes}
     return Evaluations(runs, ignored)
 

@@ -100,8 +100,8 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
         started = time.perf_counter()
         summary = run_rollouts(params, str(paths.policy_dir(benchmark, backbone, run)), specs, goals)
         metrics = {
-            "backbone": backbone, "policy": variant, "training_seed": training_seed, "benchmark": benchmark,
-            "source": source, "seed": seed,
+            "backbone": backbone, "policy": run, "variant": variant, "training_seed": trained_at,
+            "benchmark": benchmark, "source": source, "seed": seed,
             "uses_goal": uses_goal, "seeds": seeds, "trials_per_task": params.evaluate.trials_per_task,
             "wall_seconds": time.perf_counter() - started,
             "settings": {s: setting_metrics([r for r in summary["records"] if r["setting"] == s], s)

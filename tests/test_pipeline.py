@@ -268,6 +268,8 @@ def test_an_extra_training_run_fine_tunes_gift_and_its_twin_again_and_the_report
         path = repo / "metrics" / "evaluate" / f"mini-cogact-{policy}-tabletop-gt-42.json"
         return json.loads(path.read_text())["episodes"]
 
+    rerun = json.loads((repo / "metrics" / "evaluate" / "mini-cogact-gift-seed1-tabletop-gt-42.json").read_text())
+    assert (rerun["policy"], rerun["variant"], rerun["training_seed"]) == ("gift-seed1", "gift", 1)
     tasks = params["benchmarks"]["tabletop"]["task_families"]
     [row] = markdown_rows((repo / "reports" / "tables" / "training_runs_tabletop.md").read_text())
     main = {r[1]: r[-1] for r in markdown_rows((repo / "reports" / "tables" / "main_tabletop.md").read_text())}

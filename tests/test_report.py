@@ -413,23 +413,18 @@ def test_the_overhead_table_reads_the_goal_quality_setting():
 
 
 def test_the_training_runs_table_pools_gift_and_its_twin_over_fine_tune_seeds(tmp_path):
-    """Each extra training run's evaluation (`training_seed` in its record) is read as `gift-seed1`; the table
-    shows GIFT − twin per run, then pooled: per seed, each policy's success averaged over the runs, paired."""
+    """Each extra training run's evaluation (policy `gift-seed1`) is one column; the table shows GIFT − twin per
+    run, then pooled: per seed, each policy's success averaged over the runs, paired."""
     directory = tmp_path / "evaluate"
     written = {}
     for run, shift in ((None, 0.0), (1, -0.3)):
         for policy, rng_seed in (("gift", 1), ("baseline", 2)):
             rates = {t: min(1.0, max(0.0, r + (shift if policy == "gift" else 0.0)))
                      for t, r in RATES[policy].items()}
-            name = f"mc-{paths.trained_variant(policy, run)}-tabletop-gt-42.json"
-            metrics = write_evaluation(directory, "mc", policy, "gt", rates, rng_seed=rng_seed + 10 * (run or 0),
-                                       settings=["visual_matching"], name=name)
-            if run is not None:
-                metrics["training_seed"] = run
-                (directory / name).write_text(json.dumps(metrics))
+            metrics = write_evaluation(directory, "mc", paths.trained_variant(policy, run), "gt", rates,
+                                       rng_seed=rng_seed + 10 * (run or 0), settings=["visual_matching"])
             written[(policy, run)] = metrics["episodes"]
     runs = report.load_evaluations(directory).runs
-    assert ("mc", "gift-seed1", "tabletop", "visual_matching", "gt", 42) in runs
     table = report.training_runs(runs, ["mc"], "tabletop", ["visual_matching"], TASKS, "gt", 42, [0, 1])
     [row] = table.rows
     per_run = [stats.difference_interval(stats.paired_outcomes([written[("gift", r)], written[("baseline", r)]],
