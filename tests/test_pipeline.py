@@ -240,7 +240,7 @@ def test_an_extra_training_run_fine_tunes_gift_and_its_twin_again_and_the_report
     (run 0's is the main table's) and pooled over both, from the four runs' episodes."""
     from gift_core import stats
     from gift_core.config import load_params
-    from smoke_repo import copy_finished_repo
+    from smoke_repo import copy_finished_repo, zygote
     from tasks.policy import finetune
 
     repo = tmp_path / "repo"
@@ -257,7 +257,10 @@ def test_an_extra_training_run_fine_tunes_gift_and_its_twin_again_and_the_report
     with pytest.raises(ValueError, match=r"training seed 2 is not in extra_training_seeds \[1\]"):
         finetune.fn(load_params(repo / "params.yaml"), "mini-cogact", "gift", "tabletop", training_seed=2)
 
-    _run(["dvc", "repro", "report"], repo, env)
+    with zygote(repo, env) as (forked_env, forked):   # forked as under `gift pipeline`: no import per stage
+        out = _run(["dvc", "repro", "report"], repo, forked_env).stdout
+    ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
+    assert ran == new | {"report"}, ran     # the main matrix's stages stay cached
     record = json.loads((repo / "metrics" / "finetune" / "tabletop-mini-cogact-gift-seed1.json").read_text())
     assert record["training_seed"] == 1
     weights = [(repo / "models" / "policies" / "tabletop" / f"mini-cogact-{name}" / "model.safetensors").read_bytes()
