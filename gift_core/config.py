@@ -409,6 +409,16 @@ class Params(Section):
             raise ValueError(f"videos.goal_source_tasks: unknown task(s) {unknown}; known: {sorted(known)}")
         return self
 
+    def training_seed_of(self, training_seed: int | None) -> int:
+        """The seed a training run fine-tunes at: `seed` for the main matrix's (None), else one of
+        extra_training_seeds (any other fails, naming them)."""
+        if training_seed is None:
+            return self.seed
+        if training_seed not in self.extra_training_seeds:
+            raise ValueError(f"training seed {training_seed} is not in extra_training_seeds "
+                             f"{self.extra_training_seeds} (the main run's seed {self.seed} needs none)")
+        return training_seed
+
     def init_of(self, backbone: str) -> str:
         """Where `backbone`'s weights start: "scratch", a hub id or a local folder."""
         return self.backbone_init.get(backbone, "scratch")

@@ -245,9 +245,11 @@ def training_runs(runs: dict, backbones: list[str], benchmark: str, settings: li
             for label, extra in names:
                 gift, twin = (find_run(runs, backbone, trained_variant(v, extra), benchmark, setting, source, seed)
                               for v in ("gift", "baseline"))
-                value = difference_values(gift, twin, setting, tasks)[-1] if gift and twin else None
+                pair = (gift["episodes"], twin["episodes"]) if gift and twin else None
+                outcomes = pooled_outcomes([pair], setting, tasks) if pair else None
+                value = None if outcomes is None else stats.difference_interval(outcomes, 0, 1)
                 if value is not None:
-                    pairs.append((gift["episodes"], twin["episodes"]))
+                    pairs.append(pair)
                     _chart_row(chart, [panel], backbone, f"run seed {label}", [value])
                 cells.append(cell(value, signed=True))
             pooled = pooled_outcomes(pairs, setting, tasks) if pairs else None

@@ -76,9 +76,9 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
     `training_seed`: the fine-tune of that extra training run (paths.trained_variant) instead of the main one."""
     if variant != "base" and variant not in params.variants:
         raise ValueError(f"unknown policy variant {variant!r}; valid: ['base', *{sorted(params.variants)}]")
-    if training_seed is not None and (variant == "base" or training_seed not in params.extra_training_seeds):
-        raise ValueError(f"training seed {training_seed}: needs a fine-tuned variant (not {variant!r}) and one of "
-                         f"extra_training_seeds {params.extra_training_seeds}")
+    if training_seed is not None and variant == "base":
+        raise ValueError(f"training seed {training_seed}: the base policy is pretrained once; give a fine-tuned variant")
+    trained_at = params.training_seed_of(training_seed)
     uses_goal = variant != "base" and params.variants[variant].goal
     settings = [setting] if setting else params.settings_of(benchmark)
     run = paths.trained_variant(variant, training_seed)
@@ -87,7 +87,6 @@ def evaluate(params: Params, backbone: str, variant: str, benchmark: str, source
     specs = rollouts.eval_specs(benchmark, benchmark_spec(params, benchmark).task_families, settings,
                                 params.evaluate.trials_per_task, params.seed_offset_of(seeds))
     # goal_source: the goals of the table this run belongs to (base and baseline runs read none: uses_goal)
-    trained_at = params.seed if training_seed is None else training_seed
     tags = {"backbone": backbone, "variant": variant, "training_seed": str(trained_at), "benchmark": benchmark,
             "settings": ",".join(settings),
             "goal_source": source, "uses_goal": str(uses_goal).lower(), "goal_seed": str(seed), "eval_seeds": seeds}

@@ -67,12 +67,9 @@ def finetune(params: Params, backbone: str, variant: str, benchmark: str, traini
     training run (`gift-seed1`, paths.trained_variant) beside the main matrix's at params `seed`."""
     if variant not in params.variants:
         raise ValueError(f"unknown variant {variant!r}; defined: {sorted(params.variants)}")
-    if training_seed is not None and training_seed not in params.extra_training_seeds:
-        raise ValueError(f"training seed {training_seed} is not in extra_training_seeds "
-                         f"{params.extra_training_seeds} (the main run's seed {params.seed} needs none)")
+    seed = params.training_seed_of(training_seed)
     budget = params.finetune_of(benchmark)
     spec = params.variants[variant]
-    seed = params.seed if training_seed is None else training_seed
     run = paths.trained_variant(variant, training_seed)
     with stage_run(params, "finetune", f"finetune-{backbone}-{run}-{benchmark}",
                    tags={"backbone": backbone, "variant": variant, "benchmark": benchmark, "training_seed": str(seed)},

@@ -171,7 +171,11 @@ def test_validation_seeds_are_apart_from_the_evaluation_seeds():
 
 
 def test_extra_training_seeds_are_new_distinct_seeds_of_gift_and_its_twin():
-    assert validate_params(deep_merge(RAW, {"extra_training_seeds": [1, 2]})).extra_training_seeds == [1, 2]
+    params = validate_params(deep_merge(RAW, {"extra_training_seeds": [1, 2]}))
+    assert params.extra_training_seeds == [1, 2]
+    assert (params.training_seed_of(None), params.training_seed_of(2)) == (RAW["seed"], 2)
+    with pytest.raises(ValueError, match=r"training seed 3 is not in extra_training_seeds \[1, 2\]"):
+        params.training_seed_of(3)
     for seeds in ([RAW["seed"]], [1, 1], [-1]):
         with pytest.raises(ConfigError, match=r"extra_training_seeds: .*distinct seeds >= 0 other than seed"):
             validate_params(deep_merge(RAW, {"extra_training_seeds": seeds}))
