@@ -136,3 +136,24 @@ def test_dvcignore_leaves_bytecode_out_of_the_hashed_deps():
                      "gift_core/stray.pyc"):
             assert ignore.is_ignored(repo.fs, str(ROOT / path)), path
         assert not ignore.is_ignored(repo.fs, str(ROOT / "gift_core/report.py"))
+
+
+def test_a_benchmark_training_budget_is_not_a_param_of_its_recording_stages():
+    """A benchmark's pretrain / finetune budgets and evaluation settings are read by the training and evaluation
+    stages only: were they params of make_dataset, a fine-tune budget change would record the demos again
+    (24 min for Meta-World on a 2-core host), and split and features would follow if the bytes moved."""
+    from dvc.repo import Repo
+
+    with Repo(str(ROOT)) as repo:
+        stages = {stage.addressing: stage for stage in repo.index.stages}
+    benchmarks = yaml.safe_load((ROOT / "params.yaml").read_text())["benchmarks"]
+    for name in benchmarks:
+        untouched = [f"benchmarks.{name}.{key}" for key in ("pretrain", "finetune", "settings")]
+        for stage in (f"make_dataset@{name}", f"split@{name}", f"features@{name}"):
+            tracked = [param for dep in stages[stage].deps if hasattr(dep, "params") for param in dep.params or []]
+            leaked = [key for key in untouched for param in tracked
+                      if key == param or key.startswith(param + ".")]
+            assert not leaked, f"{stage} tracks {tracked}, which cover {leaked}"
+        recording = [param for dep in stages[f"make_dataset@{name}"].deps if hasattr(dep, "params")
+                     for param in dep.params or []]
+        assert f"benchmarks.{name}.demos" in recording and f"benchmarks.{name}.task_families" in recording, recording
