@@ -141,7 +141,8 @@ def test_dvcignore_leaves_bytecode_out_of_the_hashed_deps():
 def test_a_benchmark_training_budget_is_not_a_param_of_its_recording_stages():
     """A benchmark's pretrain / finetune budgets and evaluation settings are read by the training and evaluation
     stages only: were they params of make_dataset, a fine-tune budget change would record the demos again
-    (24 min for Meta-World on a 2-core host), and split and features would follow if the bytes moved."""
+    (24 min for Meta-World on a 2-core host), and split and features would follow if the bytes moved; nor is
+    its fine-tune budget a param of its base's pretrain."""
     from dvc.repo import Repo
 
     with Repo(str(ROOT)) as repo:
@@ -157,3 +158,7 @@ def test_a_benchmark_training_budget_is_not_a_param_of_its_recording_stages():
         recording = [param for dep in stages[f"make_dataset@{name}"].deps if hasattr(dep, "params")
                      for param in dep.params or []]
         assert f"benchmarks.{name}.demos" in recording and f"benchmarks.{name}.task_families" in recording, recording
+        for stage in (s for s in stages if s.startswith("pretrain@") and s.endswith(f"-{name}")):   # nor the base's
+            tracked = [param for dep in stages[stage].deps if hasattr(dep, "params") for param in dep.params or []]
+            assert f"benchmarks.{name}.pretrain" in tracked, tracked
+            assert not any(f"benchmarks.{name}.finetune".startswith(param + ".") for param in tracked), tracked
