@@ -17,7 +17,8 @@ stages:
         - tasks/make_dataset.py
       params:
         - dataset
-        - benchmarks.${key}
+        - benchmarks.${key}.task_families
+        - benchmarks.${key}.demos          # not its budgets: a fine-tune budget change records nothing again
       outs:
         - data/datasets/${key}
         - metrics/make_dataset/${key}.json: {cache: false}
@@ -255,7 +256,7 @@ stages:
       - tasks/policy.py
     params:
       - pretrain
-      - benchmarks.${item.benchmark}   # its own budget keys (benchmarks.*.pretrain)
+      - benchmarks.${item.benchmark}.pretrain   # its own budget keys, not its fine-tune's
       - backbone_init
       - seed
     outs:
@@ -288,7 +289,7 @@ stages:
       - tasks/policy.py
     params:
       - finetune
-      - benchmarks.${item.benchmark}   # its own budget keys (benchmarks.*.finetune)
+      - benchmarks.${item.benchmark}.finetune   # its own budget keys
       - variants.${item.variant}
       - seed
     outs:
@@ -318,7 +319,7 @@ stages:
         - tasks/policy.py
       params:
         - finetune
-        - benchmarks.${ablations.benchmark}
+        - benchmarks.${ablations.benchmark}.finetune
         - variants.${item}
         - seed
       outs:
@@ -354,7 +355,7 @@ stages:
       - tasks/policy.py
     params:
       - finetune
-      - benchmarks.${item.benchmark}
+      - benchmarks.${item.benchmark}.finetune
       - variants.${item.variant}
     outs:
       - models/policies/${item.benchmark}/${item.backbone}-${item.variant}-seed${item.training_seed}

@@ -15,20 +15,24 @@ extra_training_seeds: []
 benchmarks:
   tabletop:                  # 4 of the 7 families, as SIMPLER's 4 tasks per robot (all 7: profiles/paper.yaml)
     task_families: [pick, move_near, drawer, stack]
-    episodes_per_task: 30
-    held_out_per_task: 10    # recorded on top and held out: the goal-information set (within-task shuffles)
-    demo_settings: {visual_matching: 0.5, variant_aggregation: 0.5}   # varied looks, as real datasets (docs/testbed.md)
+    demos:                   # how the demos are recorded (stage make_dataset; the budgets below are not its params)
+      episodes_per_task: 30
+      held_out_per_task: 10  # recorded on top and held out: the goal-information set (within-task shuffles)
+      settings: {visual_matching: 0.5, variant_aggregation: 0.5}   # varied looks, as real datasets (docs/testbed.md)
+    pretrain: {}             # the pretrain and finetune sections' recipes ({}: none of this benchmark's own)
+    finetune: {}
   metaworld:
     task_families: [reach-v3, button-press-topdown-v3, drawer-open-v3, push-v3]
-    episodes_per_task: 100   # chosen on the validation seeds with the two lines below (README, "Visible-target
-    held_out_per_task: 10    # Meta-World: the recipe"): GIFT minus its twin on reach-v3 + push-v3, smallest over
-    settings: [visual_matching]   # the backbones, +7.3 (12 demos, 30 epochs, 500 steps: -1.0). VM only (time)
+    demos: {episodes_per_task: 100, held_out_per_task: 10}   # 100: chosen on the validation seeds with the two
+    settings: [visual_matching]   # lines below (README, "Visible-target Meta-World: the recipe"): GIFT minus its
+                                  # twin on reach-v3 + push-v3, smallest over the backbones, +7.3 (12 demos, 30
+                                  # epochs, 500 steps: -1.0). VM only (time)
     pretrain: {epochs: 5}    # about the pretrain steps of 12 demos x 30 epochs (2100 against 1530)
     finetune: {steps: 3000}  # session 24, float32 (AVX2): smallest +4.2, against +3.1 or less at 1500 (500: +0.0)
   metaworld_goal_hidden:     # the positive control of goal reading: each task's goal site transparent, so the
     task_families: [reach-v3, push-v3]   # first frame does not show the target and the GT goal frame does
-    episodes_per_task: 200   # the recipe of docs/goal-reading.md's ladder and profiles/goal_hidden.yaml
-    held_out_per_task: 12
+    demos: {episodes_per_task: 200, held_out_per_task: 12}   # the recipe of docs/goal-reading.md's ladder and
+                                                             # profiles/goal_hidden.yaml
     settings: [visual_matching]
     pretrain: {epochs: 10}   # 30 epochs made GIFT read its goal less (docs/goal-reading.md)
     finetune: {steps: 1500}  # chosen on the validation seeds (README, "Goal reading in the pipeline"): +5.2

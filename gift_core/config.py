@@ -91,29 +91,54 @@ class BudgetOverride(Section):
         return section.model_copy(update=self.model_dump(exclude_none=True))
 
 
-class BenchmarkParams(Section):
-    """One benchmark of the matrix: the task families it records demos of and evaluates."""
+class DemoParams(Section):
+    """How a benchmark's demonstrations are recorded: stage make_dataset's params, apart from its budgets, so a
+    budget change does not record the demos again."""
 
-    task_families: list[str] = Field(min_length=1)
     episodes_per_task: int = Field(ge=2)
     # recorded on top of episodes_per_task and held out (the goal-information set, gift_core.goal_info);
     # 0: the split holds out the 1 - dataset.train_fraction share of episodes_per_task instead
     held_out_per_task: int = Field(default=0, ge=0)
-    # evaluation settings for this benchmark (default: evaluate.settings)
-    settings: list[Setting] | None = Field(default=None, min_length=1)
-    # share of the demos recorded in each look (default: all in dataset.setting)
-    demo_settings: dict[Setting, float] | None = None
-    # this benchmark's recipe where it differs from the pretrain / finetune sections (GIFT and its no-goal
-    # twin share it, so they get the same budget)
-    pretrain: BudgetOverride = BudgetOverride()
-    finetune: BudgetOverride = BudgetOverride()
+    # share of the demos recorded in each setting (default: all in dataset.setting)
+    settings: dict[Setting, float] | None = None
 
-    @field_validator("demo_settings")
+    @field_validator("settings")
     @classmethod
     def _shares(cls, shares: dict | None) -> dict | None:
         if shares is not None and (not shares or min(shares.values()) <= 0 or abs(sum(shares.values()) - 1) > 1e-6):
             raise ValueError(f"shares must be positive and sum to 1, got {shares}")
         return shares
+
+
+MOVED_TO_DEMOS = {"episodes_per_task": "episodes_per_task", "held_out_per_task": "held_out_per_task",
+                  "demo_settings": "settings"}   # keys of a benchmark before its demos section
+
+
+class BenchmarkParams(Section):
+    """One benchmark of the matrix: the task families it records demos of and evaluates."""
+
+    task_families: list[str] = Field(min_length=1)
+    demos: DemoParams
+    # evaluation settings for this benchmark (default: evaluate.settings)
+    settings: list[Setting] | None = Field(default=None, min_length=1)
+    # this benchmark's recipe where it differs from the pretrain / finetune sections (GIFT and its no-goal
+    # twin share it, so they get the same budget); {}: the section's. Written out, as DVC tracks each key alone
+    pretrain: BudgetOverride
+    finetune: BudgetOverride
+
+    @model_validator(mode="before")
+    @classmethod
+    def _keys_dvc_tracks(cls, raw):
+        if not isinstance(raw, dict):
+            return raw
+        if moved := [key for key in MOVED_TO_DEMOS if key in raw]:
+            raise ValueError("now under the benchmark's demos section: " + ", ".join(
+                f"{key} -> demos.{MOVED_TO_DEMOS[key]}" for key in moved))
+        if missing := [key for key in ("pretrain", "finetune") if key not in raw]:
+            raise ValueError(f"missing {' and '.join(missing)}: write "
+                             + ", ".join(f"`{key}: {{}}`" for key in missing)
+                             + " to train with the section's recipe (the stages' DVC params name these keys)")
+        return raw
 
 
 class TrainParams(Section):
@@ -428,8 +453,8 @@ class Params(Section):
         return benchmark_spec(self, benchmark).settings or self.evaluate.settings
 
     def demo_settings_of(self, benchmark: str) -> dict[str, float]:
-        """The share of `benchmark`'s demos recorded in each look: its own `demo_settings`, else dataset.setting."""
-        return benchmark_spec(self, benchmark).demo_settings or {self.dataset.setting: 1.0}
+        """The share of `benchmark`'s demos recorded in each setting: its `demos.settings`, else dataset.setting."""
+        return benchmark_spec(self, benchmark).demos.settings or {self.dataset.setting: 1.0}
 
     def pretrain_of(self, benchmark: str) -> TrainParams:
         """The pretrain section with `benchmark`'s own budget keys applied."""

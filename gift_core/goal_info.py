@@ -7,7 +7,7 @@ Every frame's action chunk is predicted three times, with three goals:
   no_info   F_g = F_t (no goal information; GIFT's semantic contrast F_g - F_t is then 0).
 The goal-information ratio is shuffled / true (frame-weighted), with a 95% bootstrap interval over episodes
 resampled within task (gift_core.stats.ratio_interval), over all episodes and per task; a within-task
-shuffle needs at least two held-out episodes per task (benchmarks.<name>.held_out_per_task holds ten).
+shuffle needs at least two held-out episodes per task (benchmarks.<name>.demos.held_out_per_task holds ten).
 The error is the L1 distance to the demonstrated chunk in the policy's normalised action space ([-1, 1]),
 beside the training loss. Diffusion / flow noise comes from one fixed seed per condition over the same
 batches, so the three conditions are paired frame by frame. A policy that learned to read its goal has

@@ -12,8 +12,9 @@ profile: goal_hidden
 benchmarks:                      # replaces the default's
   metaworld_goal_hidden:
     task_families: [reach-v3, push-v3]
-    episodes_per_task: 200
-    held_out_per_task: 12        # the goal-information set: 12 per task, shuffled within the task
+    demos:
+      episodes_per_task: 200
+      held_out_per_task: 12      # the goal-information set: 12 per task, shuffled within the task
     settings: [visual_matching]
     pretrain: {epochs: 10}       # the ladder's base; 30 epochs made GIFT read its goal less (docs/goal-reading.md)
     finetune: {steps: 1500}      # validation, GIFT minus its twin, smallest over the backbones: +5.2 (500 steps: +1.0)

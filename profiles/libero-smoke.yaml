@@ -7,7 +7,9 @@ profile: libero-smoke
 benchmarks:                     # replaces the default's
   libero:
     task_families: [open_the_middle_drawer_of_the_cabinet]
-    episodes_per_task: 2
+    demos: {episodes_per_task: 2}
+    pretrain: {}
+    finetune: {}
 goals:
   sources: [ours]
   extra_seeds: []

@@ -5,7 +5,9 @@ dataset:
 benchmarks:
   tabletop:
     task_families: [pick, move_near, drawer, put_in_drawer, stack, put_on, put_in_basket]
-    episodes_per_task: 1000
+    demos: {episodes_per_task: 1000}
+    pretrain: {}
+    finetune: {}
 pretrain: {epochs: 1, batch_size: 256, lr: 1.0e-5}     # public checkpoints stand here at paper scale
 finetune:   # one epoch, as the paper
   epochs: 1

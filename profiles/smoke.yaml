@@ -1,7 +1,7 @@
 # Overlay on params.yaml: the whole graph in a few minutes (the test suite's profile).
 profile: smoke
 benchmarks:                     # replaces the default's (tabletop only: Meta-World has tests of its own)
-  tabletop: {task_families: [pick, drawer], episodes_per_task: 6}
+  tabletop: {task_families: [pick, drawer], demos: {episodes_per_task: 6}, pretrain: {}, finetune: {}}
 pretrain: {epochs: 3, batch_size: 32}
 finetune: {batch_size: 16, steps: null}   # one epoch: the suite stays fast
 backbones: [mini-cogact]

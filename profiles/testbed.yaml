@@ -4,7 +4,9 @@ profile: testbed
 benchmarks:                     # replaces the default's
   tabletop:
     task_families: [pick, move_near, drawer, stack]
-    episodes_per_task: 30
+    demos: {episodes_per_task: 30}
+    pretrain: {}
+    finetune: {}
 backbones: [mini-cogact]
 evaluate:
   benchmarks: [tabletop]

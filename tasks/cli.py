@@ -159,7 +159,7 @@ def info(params_file: Optional[str] = typer.Option(None, "--params"), profile: O
                f"{os.environ.get('GIFT_TORCH_THREADS', '1')} torch thread(s) per stage process ($GIFT_TORCH_THREADS)")
     typer.echo(f"backbones: {', '.join(params.backbones)}")
     for name, bench in params.benchmarks.items():
-        typer.echo(f"benchmark {name}: {len(bench.task_families)} task families x {bench.episodes_per_task} demos, "
+        typer.echo(f"benchmark {name}: {len(bench.task_families)} task families x {bench.demos.episodes_per_task} demos, "
                    f"evaluated in {', '.join(params.settings_of(name))}")
     typer.echo(f"evaluated on: {', '.join(params.evaluate.benchmarks)}")
     from tasks.tracking import artifact_root, sqlite_path

@@ -26,7 +26,7 @@ def validation_episodes(params: Params, benchmark: str) -> list:
     held-out split holds (at least 10): the goal-information set recipes are chosen on."""
     spec = benchmark_spec(params, benchmark)
     return list(record_demos(benchmark, spec.task_families, setting=params.dataset.setting,
-                             episodes_per_task=max(10, spec.held_out_per_task), image_size=params.dataset.image_size,
+                             episodes_per_task=max(10, spec.demos.held_out_per_task), image_size=params.dataset.image_size,
                              seed=params.seed_offset_of("validation"), workers=params.evaluate.workers))
 
 

@@ -14,7 +14,7 @@ from tasks.tracking import stage_run, write_metrics
 @task(name="split", retries=0)
 def split(params: Params, benchmark: str) -> dict:
     spec = params.dataset
-    held_out = benchmark_spec(params, benchmark).held_out_per_task
+    held_out = benchmark_spec(params, benchmark).demos.held_out_per_task
     with stage_run(params, "split", f"split-{benchmark}", tags={"benchmark": benchmark}):
         episodes = load_episodes(paths.dataset_dir(benchmark))
         manifest = write_split(episodes, list(range(len(episodes))), paths.split_dir(benchmark),

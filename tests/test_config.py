@@ -151,11 +151,27 @@ def test_the_editor_trains_on_the_benchmarks_whose_instructions_name_the_goal():
 
 def test_demo_looks_default_to_the_dataset_setting_and_shares_are_checked():
     raw = copy.deepcopy(RAW)
-    raw["benchmarks"]["metaworld"].pop("demo_settings", None)
+    raw["benchmarks"]["metaworld"]["demos"].pop("settings", None)
     params = validate_params(raw)
     assert params.demo_settings_of("metaworld") == {params.dataset.setting: 1.0}
-    raw["benchmarks"]["metaworld"]["demo_settings"] = {"visual_matching": 0.5, "variant_aggregation": 0.25}
-    with pytest.raises(ConfigError, match=r"benchmarks\.metaworld\.demo_settings.*sum to 1"):
+    raw["benchmarks"]["metaworld"]["demos"]["settings"] = {"visual_matching": 0.5, "variant_aggregation": 0.25}
+    with pytest.raises(ConfigError, match=r"benchmarks\.metaworld\.demos\.settings.*sum to 1"):
+        validate_params(raw)
+
+
+def test_a_recording_key_outside_the_demos_section_names_where_it_moved():
+    raw = copy.deepcopy(RAW)
+    raw["benchmarks"]["metaworld"]["episodes_per_task"] = raw["benchmarks"]["metaworld"]["demos"].pop("episodes_per_task")
+    raw["benchmarks"]["metaworld"]["demo_settings"] = {"visual_matching": 1.0}
+    with pytest.raises(ConfigError, match=r"benchmarks\.metaworld: .*episodes_per_task -> demos\.episodes_per_task, "
+                                          r"demo_settings -> demos\.settings"):
+        validate_params(raw)
+
+
+def test_a_benchmark_writes_out_its_budget_keys_which_dvc_tracks():
+    raw = copy.deepcopy(RAW)
+    del raw["benchmarks"]["tabletop"]["finetune"]
+    with pytest.raises(ConfigError, match=r"benchmarks\.tabletop: .*missing finetune: write `finetune: \{\}`"):
         validate_params(raw)
 
 
@@ -186,7 +202,7 @@ def test_extra_training_seeds_are_new_distinct_seeds_of_gift_and_its_twin():
 
 def test_benchmark_names_are_checked():
     raw = deep_merge(RAW, {"benchmarks": {"tabletop": RAW["benchmarks"]["tabletop"], "simpler": {
-        "task_families": ["x"], "episodes_per_task": 2}}})
+        "task_families": ["x"], "demos": {"episodes_per_task": 2}, "pretrain": {}, "finetune": {}}}})
     with pytest.raises(ConfigError, match=r"benchmarks: unknown benchmark\(s\) \['simpler'\]"):
         validate_params(raw)
 
