@@ -482,6 +482,37 @@ stages:
     outs:
       - metrics/goal_info/${item.benchmark}-${item.backbone}.json: {cache: false}
 
+  # the same for the further training runs' GIFT policies (gift-seed1...): the training-runs tables' goal reading
+  goal_info_training_run:
+    matrix:
+      backbone: ${backbones}
+      benchmark: ${evaluate.benchmarks}
+      training_seed: ${extra_training_seeds}
+    cmd: >-
+      python -m tasks.cli run-stage goal_info --backbone ${item.backbone} --benchmark ${item.benchmark}
+      --training-seed ${item.training_seed}
+    deps:
+      - models/policies/${item.benchmark}/${item.backbone}-gift-seed${item.training_seed}
+      - data/datasets/${item.benchmark}
+      - data/features/${item.benchmark}
+      - data/split/${item.benchmark}
+      - gift_core/data
+      - gift_core/encoders.py
+      - gift_core/features.py
+      - gift_core/goal_info.py
+      - gift_core/injection.py
+      - gift_core/policies
+      - gift_core/sim
+      - gift_core/stats.py
+      - gift_core/hardware.py
+      - gift_core/train.py
+      - lerobot_policy_gift
+      - tasks/goal_info.py
+    params:
+      - seed
+    outs:
+      - metrics/goal_info/${item.benchmark}-${item.backbone}-seed${item.training_seed}.json: {cache: false}
+
   # injection and modality ablations: the extra variants on one backbone, benchmark and setting
   evaluate_ablation:
     foreach: ${ablations.variants}

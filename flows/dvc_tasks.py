@@ -407,7 +407,11 @@ def ablation_targets(params: Params, family: str) -> list[str]:
                           for stage, suffix in [("evaluate", ""), *(("evaluate_training_run", f"-{s}")
                                                                     for s in params.extra_training_seeds)]
                           for backbone in params.backbones for variant in params.finetune.variants
-                          for benchmark in params.evaluate.benchmarks],
+                          for benchmark in params.evaluate.benchmarks]
+        + [f"{stage}@{backbone}-{benchmark}{suffix}"   # and whether GIFT reads its goal in each run
+           for stage, suffix in [("goal_info", ""), *(("goal_info_training_run", f"-{s}")
+                                                      for s in params.extra_training_seeds)]
+           for backbone in params.backbones for benchmark in params.evaluate.benchmarks],
     }
     if family not in families:
         raise ValueError(f"unknown ablation family {family!r}; valid: {sorted(families)}")

@@ -596,6 +596,39 @@ def goal_dependent_table(average: dict) -> Table:
                  note=note)
 
 
+def training_runs_goal_information(results: list[dict], training_seeds: list[int]) -> Table:
+    """Does GIFT read its goal in each training run? Shuffled / true held-out action error of `gift` in the main
+    run (`training_seeds[0]`) and of `gift-seedK` in each extra run, on each benchmark's goal-reading tasks (its
+    goal-specified or goal-dependent ones where it holds them, else all); `results` are goal_info metrics files
+    of both kinds. Beside the training-runs tables: a run whose success gain differs may differ here too."""
+    header = ["Benchmark", "Backbone", "Tasks", *(f"run seed {s}: shuffled / true" for s in training_seeds)]
+    found: dict = {}
+    for r in results:
+        seed = r.get("training_seed", training_seeds[0])   # a main-run file written before the key
+        if seed not in training_seeds:
+            continue
+        policy = trained_variant("gift", None if seed == training_seeds[0] else seed)
+        if "episode_errors" in r["policies"].get(policy, {}):
+            found[(r["benchmark"], r["backbone"], seed)] = goal_information_summary(r["policies"][policy],
+                                                                                    r["benchmark"])
+    rows, chart = [], {}
+    for benchmark, backbone in dict.fromkeys((b, bb) for b, bb, _ in found):
+        summaries = [found.get((benchmark, backbone, s)) for s in training_seeds]
+        held = {g for summary in summaries if summary for g in summary}
+        group = next(g for g in ("goal_specified", "goal_dependent", "all") if g in held)
+        values = [summary.get(group) if summary else None for summary in summaries]
+        rows.append([benchmark, backbone, group, *(interval_cell(v, digits=3) for v in values)])
+        for seed, v in zip(training_seeds, values):
+            if v:
+                _chart_row(chart, [f"{benchmark} {group}"], backbone, f"run seed {seed}",
+                           [Interval(v["estimate"], v["low"], v["high"])])
+    note = ("Shuffled / true held-out action error of GIFT (gift_core.goal_info), with its 95% bootstrap interval "
+            "over episodes (resampled within task); 1.0: the goal is ignored. Each run fine-tunes GIFT again from "
+            "the same base (extra_training_seeds).")
+    return Table("training_runs_goal_information", "Training runs: does GIFT read its goal in each run?",
+                 header, rows, chart, ylabel="shuffled / true", scale=1.0, note=note)
+
+
 def goal_information_summary(result: dict, benchmark: str) -> dict:
     """Shuffled / true held-out action error of one goal_info policy result on `benchmark`, with its 95%
     bootstrap interval over episodes, for all its tasks and for each GOAL_TASK_GROUPS group it holds (on a

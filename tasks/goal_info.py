@@ -31,38 +31,45 @@ def validation_episodes(params: Params, benchmark: str) -> list:
 
 
 @task(name="goal_info")
-def goal_info(params: Params, backbone: str, benchmark: str, seeds: str = "held_out") -> dict:
+def goal_info(params: Params, backbone: str, benchmark: str, seeds: str = "held_out",
+              training_seed: int | None = None) -> dict:
     """seeds: `held_out` (the split's eval episodes; the pipeline) or `validation` (expert episodes on the
-    validation seeds, mini families only; metrics/goal_info_validation/, outside the report)."""
+    validation seeds, mini families only; metrics/goal_info_validation/, outside the report).
+    `training_seed`: one of extra_training_seeds, whose fine-tunes (`gift-seed1`) are measured instead (file
+    `<benchmark>-<backbone>-seed1.json`, read by the training-runs tables, not the main goal-information ones)."""
     benchmark_spec(params, benchmark)
     if seeds not in ("held_out", "validation"):
         raise ValueError(f"goal_info: unknown seeds {seeds!r}; valid: held_out, validation")
-    with stage_run(params, "goal_info", f"goal_info-{backbone}-{benchmark}" + ("" if seeds == "held_out" else "-validation"),
-                   tags={"backbone": backbone, "benchmark": benchmark, "eval_seeds": seeds}):
+    trained_at = params.training_seed_of(training_seed)
+    suffix = "" if training_seed is None else f"-seed{training_seed}"
+    with stage_run(params, "goal_info", f"goal_info-{backbone}-{benchmark}{suffix}" + ("" if seeds == "held_out" else "-validation"),
+                   tags={"backbone": backbone, "benchmark": benchmark, "eval_seeds": seeds,
+                         "training_seed": str(trained_at)}):
         held_out = read_manifest(paths.split_dir(benchmark))["eval"]
-        variants = [v for v in params.finetune.variants if params.variants[v].goal]
+        variants = [paths.trained_variant(v, training_seed) for v in params.finetune.variants if params.variants[v].goal]
+
+        def policy(variant: str):
+            return load_policy(paths.policy_dir(benchmark, backbone, variant))
+
+        record = {"benchmark": benchmark, "backbone": backbone, "training_seed": trained_at}
         if seeds == "validation":
             if backbone in LEROBOT_BACKBONES:
                 raise ValueError("goal_info --seeds validation: mini families only (lerobot reads a LeRobot dataset)")
             episodes = validation_episodes(params, benchmark)
             features = encode_episodes(episodes, progress=True)
-            policies = {v: measure.goal_information(load_policy(paths.policy_dir(benchmark, backbone, v)),
-                                                    episodes, features, params.seed) for v in variants}
-            metrics = {"benchmark": benchmark, "backbone": backbone, "split": "validation", "episodes": len(episodes),
-                       "metric": measure.METRIC, "policies": policies}
-            write_metrics(paths.metrics_path("goal_info_validation", f"{benchmark}-{backbone}"), metrics)
+            policies = {v: measure.goal_information(policy(v), episodes, features, params.seed) for v in variants}
+            metrics = {**record, "split": "validation", "episodes": len(episodes), "metric": measure.METRIC,
+                       "policies": policies}
+            write_metrics(paths.metrics_path("goal_info_validation", f"{benchmark}-{backbone}{suffix}"), metrics)
             return {v: r["ratios"] for v, r in policies.items()}
         if backbone in LEROBOT_BACKBONES:   # images through lerobot's dataset and processors
-            policies = {v: measure.lerobot_goal_information(load_policy(paths.policy_dir(benchmark, backbone, v)),
-                                                            paths.dataset_dir(benchmark), held_out, params.seed)
-                        for v in variants}
+            policies = {v: measure.lerobot_goal_information(policy(v), paths.dataset_dir(benchmark), held_out,
+                                                            params.seed) for v in variants}
         else:
             episodes = load_episodes(paths.dataset_dir(benchmark), held_out)
             features = encode_episodes(episodes, progress=True)
-            policies = {v: measure.goal_information(load_policy(paths.policy_dir(benchmark, backbone, v)),
-                                                    episodes, features, params.seed) for v in variants}
+            policies = {v: measure.goal_information(policy(v), episodes, features, params.seed) for v in variants}
         metric = measure.LEROBOT_METRIC if backbone in LEROBOT_BACKBONES else measure.METRIC
-        metrics = {"benchmark": benchmark, "backbone": backbone, "split": "eval", "episodes": len(held_out),
-                   "metric": metric, "policies": policies}
-        write_metrics(paths.metrics_path("goal_info", f"{benchmark}-{backbone}"), metrics)
+        metrics = {**record, "split": "eval", "episodes": len(held_out), "metric": metric, "policies": policies}
+        write_metrics(paths.metrics_path("goal_info", f"{benchmark}-{backbone}{suffix}"), metrics)
         return {v: {c: r[c] for c in measure.CONDITIONS} for v, r in policies.items()}

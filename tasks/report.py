@@ -23,31 +23,32 @@ def _read_dir(directory: Path) -> dict[str, dict]:
     return {p.stem: json.loads(p.read_text()) for p in sorted(Path(directory).glob("*.json"))}
 
 
-def produced_files(directory: Path) -> set[str]:
-    """The names of the files in `directory` that a stage of the current dvc.yaml writes (DVC resolves its
-    templates against params.yaml)."""
+def produced_files(directory: Path) -> dict[str, str]:
+    """The files in `directory` that a stage of the current dvc.yaml writes (DVC resolves its templates against
+    params.yaml): {file name: the stage's name without its item, e.g. `goal_info`}."""
     from dvc.repo import Repo
 
     with Repo() as repo:
-        outs = [Path(out.def_path) for stage in repo.index.stages for out in stage.outs]
-    return {out.name for out in outs if out.parent == Path(directory)}
+        return {Path(out.def_path).name: stage.name.split("@")[0] for stage in repo.index.stages
+                for out in stage.outs if Path(out.def_path).parent == Path(directory)}
 
 
 def load_evaluations(params: Params) -> report.Evaluations:
     """The test-seed runs that the current dvc.yaml's evaluation stages write; anything else is left out."""
     directory = paths.METRICS / "evaluate"
     offset = params.seed_offset_of("evaluation")
-    return report.load_evaluations(directory, produced_files(directory), "evaluation",
+    return report.load_evaluations(directory, set(produced_files(directory)), "evaluation",
                                    range(offset, offset + params.evaluate.trials_per_task))
 
 
-def load_goal_info() -> tuple[list[dict], dict[str, str]]:
-    """The goal_info results that the current dvc.yaml's goal_info stages write, which the tables and the
-    summaries both read, and the files left out (a dropped backbone's, say) with the reason."""
+def load_goal_info(stage: str = "goal_info") -> tuple[list[dict], dict[str, str]]:
+    """The goal_info results that the current dvc.yaml's `stage` stages write (goal_info: the main run's, which
+    the tables and the summaries both read; goal_info_training_run: the extra training runs'), and the files
+    no stage writes (a dropped backbone's, say) with the reason."""
     directory = paths.METRICS / "goal_info"
     files = sorted(directory.glob("*.json"))
-    produced = produced_files(directory) if files else set()
-    results = [json.loads(path.read_text()) for path in files if path.name in produced]
+    produced = produced_files(directory) if files else {}
+    results = [json.loads(path.read_text()) for path in files if produced.get(path.name) == stage]
     return results, {path.name: report.NOT_WRITTEN for path in files if path.name not in produced}
 
 
@@ -83,6 +84,9 @@ def build_tables(params: Params, runs: dict, goal_info: list[dict] | None = None
         tables.append(report.goal_information(goal_info))
         if average := report.goal_dependent_average(goal_info):
             tables.append(report.goal_dependent_table(average))
+    if params.extra_training_seeds and (reruns := load_goal_info("goal_info_training_run")[0]):
+        tables.append(report.training_runs_goal_information(goal_info + reruns,
+                                                            [params.seed, *params.extra_training_seeds]))
     quality = paths.METRICS / "edit_quality" / "quality.json"
     if quality.exists():
         tables.append(report.edit_quality_table(json.loads(quality.read_text())))

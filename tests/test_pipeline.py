@@ -252,7 +252,7 @@ def test_an_extra_training_run_fine_tunes_gift_and_its_twin_again_and_the_report
     (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     changed = {stage.split(":")[-1] for stage in json.loads(_run(["dvc", "status", "--json"], repo, env).stdout)}
     new = {f"{stage}@mini-cogact-{variant}-tabletop-1" for stage in ("finetune_training_run", "evaluate_training_run")
-           for variant in ("gift", "baseline")}
+           for variant in ("gift", "baseline")} | {"goal_info_training_run@mini-cogact-tabletop-1"}
     assert new <= changed and "report" in changed, changed
     assert not any(s.startswith(("pretrain@", "finetune@", "evaluate@")) for s in changed), changed
     with pytest.raises(ValueError, match=r"training seed 2 is not in extra_training_seeds \[1\]"):
@@ -283,3 +283,16 @@ def test_an_extra_training_run_fine_tunes_gift_and_its_twin_again_and_the_report
     pooled = np.stack([(each[0] + each[2]) / 2, (each[1] + each[3]) / 2])
     assert row[-2:] == [stats.difference_interval(pooled, 0, 1).percent(signed=True), "2"]
     assert (repo / "reports" / "figures" / "training_runs_tabletop.png").stat().st_size > 1000
+
+    # goal reading in each run: the main run's goal_info file, and the seed-1 GIFT's beside it
+    from gift_core.report import goal_information_summary, interval_cell
+
+    info = [json.loads((repo / "metrics" / "goal_info" / f"tabletop-mini-cogact{suffix}.json").read_text())
+            for suffix in ("", "-seed1")]
+    assert [(i["training_seed"], list(i["policies"])) for i in info] == [(0, ["gift"]), (1, ["gift-seed1"])]
+    [row] = markdown_rows((repo / "reports" / "tables" / "training_runs_goal_information.md").read_text())
+    assert row[:3] == ["tabletop", "mini-cogact", "all"] and row[3:] == [
+        interval_cell(goal_information_summary(i["policies"][p], "tabletop")["all"], digits=3)
+        for i, p in zip(info, ("gift", "gift-seed1"))]
+    goal_table = markdown_rows((repo / "reports" / "tables" / "goal_information.md").read_text())
+    assert {r[2] for r in goal_table} == {"gift"}   # the main table keeps the main run's

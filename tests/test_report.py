@@ -443,3 +443,28 @@ def test_the_training_runs_table_pools_gift_and_its_twin_over_fine_tune_seeds(tm
     [row] = report.training_runs(report.load_evaluations(directory).runs, ["mc"], "tabletop", ["visual_matching"],
                                  TASKS, "gt", 42, [0, 1]).rows
     assert row[3] == "n/a" and row[-1] == "1" and row[-2] == per_run[0].percent(signed=True)
+
+
+def test_the_training_runs_goal_information_table_shows_each_run_of_gift(tmp_path):
+    """Per benchmark and backbone, `gift`'s shuffled / true in the main run and `gift-seedK`'s in each extra run,
+    on the goal-dependent tasks; a run outside extra_training_seeds is left out, a missing one is n/a."""
+    import torch
+    from gift_core import goal_info
+
+    tasks = ["stack", "stack", "pick", "pick"]
+
+    def result(shuffled: list[float], policy: str, seed: int | None) -> dict:
+        errors = {"true": torch.ones(4), "shuffled": torch.tensor(shuffled), "no_info": torch.ones(4)}
+        summary = goal_info._summary(errors, {}, torch.arange(4), tasks, goal_info.shuffled_partners(tasks), "m")
+        return {"benchmark": "tabletop", "backbone": "mc", "episodes": 4, "metric": "m", "policies": {policy: summary},
+                **({} if seed is None else {"training_seed": seed})}
+
+    results = [result([1.2, 1.2, 1.0, 1.0], "gift", None), result([1.0, 1.0, 1.5, 1.5], "gift-seed1", 1),
+               result([3.0, 3.0, 3.0, 3.0], "gift-seed7", 7)]
+    table = report.training_runs_goal_information(results, [0, 1, 2])
+    expected = [report.interval_cell(report.goal_information_summary(r["policies"][p], "tabletop")["goal_dependent"],
+                                     digits=3) for r, p in zip(results, ("gift", "gift-seed1"))]
+    assert table.rows == [["tabletop", "mc", "goal_dependent", *expected, "n/a"]]
+    assert expected[0].startswith("1.200") and expected[1].startswith("1.000")   # run 1 ignores its goal on stack
+    assert table.chart["tabletop goal_dependent"]["mc"].keys() == {"run seed 0", "run seed 1"}
+    assert report.bar_chart(table, tmp_path / "runs.png").stat().st_size > 1000

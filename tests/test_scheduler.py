@@ -91,9 +91,9 @@ def test_each_ablation_deployment_runs_stages_of_the_dvc_yaml_on_its_own_benchma
 
 
 def test_the_training_runs_deployment_runs_gift_and_its_twin_in_every_training_run(tmp_path):
-    """`gift-ablation/training-runs`: the main matrix's gift and baseline evaluations and, per extra training
-    seed, those of the runs fine-tuned at it; every name a stage DVC resolves from params with that seed. With
-    no extra seed it fails naming the key."""
+    """`gift-ablation/training-runs`: the main matrix's gift and baseline evaluations and goal_info and, per extra
+    training seed, those of the runs fine-tuned at it; every name a stage DVC resolves from params with that
+    seed. With no extra seed it fails naming the key."""
     import shutil
     import subprocess
 
@@ -115,10 +115,11 @@ def test_the_training_runs_deployment_runs_gift_and_its_twin_in_every_training_r
     with Repo(str(tmp_path)) as repo:   # addressed from the working directory: `<path>/dvc.yaml:<name>`
         commands = {stage.addressing.split(":")[-1]: stage.cmd for stage in repo.index.stages}
     targets = ablation_targets(params, "training_runs")
-    pairs = len(params.backbones) * len(params.finetune.variants) * len(params.evaluate.benchmarks)
-    assert set(targets) <= set(commands) and len(set(targets)) == 2 * pairs, set(targets) - set(commands)
-    reruns = [t for t in targets if t.startswith("evaluate_training_run@")]
-    assert len(reruns) == pairs and all("--training-seed 1" in commands[t] for t in reruns)
+    cells = len(params.backbones) * len(params.evaluate.benchmarks)
+    pairs = cells * len(params.finetune.variants)
+    assert set(targets) <= set(commands) and len(set(targets)) == 2 * pairs + 2 * cells, set(targets) - set(commands)
+    reruns = [t for t in targets if t.startswith(("evaluate_training_run@", "goal_info_training_run@"))]
+    assert len(reruns) == pairs + cells and all("--training-seed 1" in commands[t] for t in reruns)
     assert f"finetune_training_run@mini-cogact-gift-{params.evaluate.benchmarks[0]}-1" in commands
 
 
