@@ -94,3 +94,42 @@ def test_concurrent_stage_processes_lose_no_run_metric_step_or_artifact(tmp_path
             assert sorted(m.step for m in history) == list(range(STEPS))
             assert all(m.value == w * 1000 + r * 100 + m.step / STEPS for m in history)
             assert [a.path for a in client.list_artifacts(run.info.run_id, "notes")] == [f"notes/note-{w}-{r}.txt"]
+
+
+FIRST_OPEN = r"""
+import time
+from pathlib import Path
+from gift_core.config import load_params
+from tasks.tracking import configure
+
+params = load_params("params.yaml", None)
+print("ready", flush=True)
+while not Path("go").exists():
+    time.sleep(0.005)
+print("done", configure(params), flush=True)
+"""
+
+
+def test_stage_processes_that_open_a_fresh_store_at_once_all_start(tmp_path, monkeypatch):
+    """Two `run-stage`s started together in a fresh clone (no `gift pipeline` to create the store first): each
+    process's first MLflow call migrates the empty sqlite store, and all but one failed with alembic's "Online
+    migration expected to match one row" (seen running goal_info stages side by side)."""
+    clone = tmp_path / "clone"
+    clone.mkdir()
+    shutil.copy(ROOT / "params.yaml", clone / "params.yaml")
+    monkeypatch.chdir(clone)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    workers = [subprocess.Popen([sys.executable, "-c", FIRST_OPEN], cwd=clone, env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True) for _ in range(3)]
+    try:
+        for worker in workers:
+            assert worker.stdout.readline().strip() == "ready", worker.communicate(timeout=60)[1][-3000:]
+        (clone / "go").touch()
+        outputs = [worker.communicate(timeout=120) for worker in workers]
+    finally:
+        for worker in workers:
+            if worker.poll() is None:
+                worker.kill()
+    for worker, (out, err) in zip(workers, outputs):
+        assert worker.returncode == 0, err[-3000:]
+    assert len({out.split()[1] for out, _ in outputs}) == 1   # one experiment, the same id for all
