@@ -7,6 +7,7 @@ Artifacts live beside the sqlite store (mlflow/artifacts), under a path relative
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import os
@@ -97,17 +98,30 @@ def artifact_root(uri: str) -> str | None:
     return str(db.parent / "artifacts") if db else None
 
 
+@contextmanager
+def first_open_lock(uri: str):
+    """Held while a process first opens a sqlite store: MLflow migrates an empty store's schema on first use,
+    and processes migrating one at once fail (alembic), as stages started together in a fresh clone did."""
+    db = sqlite_path(uri)
+    if db is None:
+        yield
+        return
+    db.parent.mkdir(parents=True, exist_ok=True)
+    with open(db.parent / f"{db.name}.lock", "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)   # released when the file closes
+        yield
+
+
 def configure(params: Params) -> str:
-    """Point MLflow at the store and the experiment, creating it if needed; returns the experiment id."""
+    """Point MLflow at the store and the experiment, creating either if needed; returns the experiment id."""
     uri = params.tracking.uri
-    if sqlite_path(uri):
-        sqlite_path(uri).parent.mkdir(parents=True, exist_ok=True)
     mlflow.set_tracking_uri(uri)
-    experiment = mlflow.get_experiment_by_name(params.tracking.experiment)
-    if experiment is None:
-        experiment_id = create_experiment(uri, params.tracking.experiment)
-    else:
-        experiment_id = experiment.experiment_id
+    with first_open_lock(uri):
+        experiment = mlflow.get_experiment_by_name(params.tracking.experiment)
+        if experiment is None:
+            experiment_id = create_experiment(uri, params.tracking.experiment)
+        else:
+            experiment_id = experiment.experiment_id
     mlflow.set_experiment(experiment_id=experiment_id)
     return experiment_id
 
