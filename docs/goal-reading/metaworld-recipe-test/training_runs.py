@@ -47,11 +47,11 @@ print("| backbone | held-out shuffled / true, reach + push: " + " | ".join(f"run
 print("| --- | " + " | ".join("---" for _ in FOLDERS) + " |")
 for backbone in backbones:
     cells = []
-    for f in FOLDERS:
-        path = f / "goal_info_held_out" / f"metaworld-{backbone}.json"
-        if not path.exists():   # goal_info takes no training seed: not measured for such a run
+    for f, suffix in RUNS:   # `run-stage goal_info --training-seed K` writes metaworld-<backbone>-seedK.json
+        path = f / "goal_info_held_out" / f"metaworld-{backbone}{suffix}.json"
+        if not path.exists():
             cells.append("not measured")
             continue
-        summary = goal_information_summary(json.loads(path.read_text())["policies"]["gift"], "metaworld")
+        summary = goal_information_summary(json.loads(path.read_text())["policies"][f"gift{suffix}"], "metaworld")
         cells.append(interval_cell(summary["goal_dependent"], digits=3))
     print(f"| {backbone} | " + " | ".join(cells) + " |")
