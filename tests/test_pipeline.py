@@ -228,7 +228,8 @@ def test_a_benchmark_budget_reaches_its_training_stages(smoke, tmp_path):
     (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     changed = {stage.split(":")[-1] for stage in json.loads(_run(["dvc", "status", "--json"], repo, env).stdout)}
     assert {s for s in changed if s.startswith("finetune@")} and not {"editor_pretrain", "editor_lora"} & changed
-    assert not {s for s in changed if s.startswith(("make_dataset@", "split@", "features@", "pretrain@"))}, changed
+    assert not {s for s in changed if s.startswith(("make_dataset@", "split@", "features@", "pretrain@"))
+                or (s.startswith("evaluate@") and "-base-" in s)}, changed   # the base is trained and evaluated once
     _run([sys.executable, "-m", "tasks.cli", "run-stage", "finetune", "--backbone", "mini-cogact", "--variant",
           "gift", "--benchmark", "tabletop"], repo, env)
     metrics = json.loads((repo / "metrics" / "finetune" / "tabletop-mini-cogact-gift.json").read_text())

@@ -142,7 +142,7 @@ def test_a_benchmark_training_budget_is_not_a_param_of_its_recording_stages():
     """A benchmark's pretrain / finetune budgets and evaluation settings are read by the training and evaluation
     stages only: were they params of make_dataset, a fine-tune budget change would record the demos again
     (24 min for Meta-World on a 2-core host), and split and features would follow if the bytes moved; nor is
-    its fine-tune budget a param of its base's pretrain."""
+    its fine-tune budget a param of its base's pretrain or of the base's evaluation."""
     from dvc.repo import Repo
 
     with Repo(str(ROOT)) as repo:
@@ -161,4 +161,8 @@ def test_a_benchmark_training_budget_is_not_a_param_of_its_recording_stages():
         for stage in (s for s in stages if s.startswith("pretrain@") and s.endswith(f"-{name}")):   # nor the base's
             tracked = [param for dep in stages[stage].deps if hasattr(dep, "params") for param in dep.params or []]
             assert f"benchmarks.{name}.pretrain" in tracked, tracked
+            assert not any(f"benchmarks.{name}.finetune".startswith(param + ".") for param in tracked), tracked
+        for stage in (s for s in stages if s.startswith("evaluate@") and f"-base-{name}" in s):   # nor its evaluation
+            tracked = [param for dep in stages[stage].deps if hasattr(dep, "params") for param in dep.params or []]
+            assert {f"benchmarks.{name}.task_families", f"benchmarks.{name}.settings"} <= set(tracked), tracked
             assert not any(f"benchmarks.{name}.finetune".startswith(param + ".") for param in tracked), tracked
