@@ -384,10 +384,10 @@ stages:
       - lerobot_policy_gift
       - tasks/evaluate.py
     params:
-      - evaluate.settings
       - evaluate.trials_per_task
       - evaluate.seed_offset
-      - benchmarks.${item.benchmark}
+      - benchmarks.${item.benchmark}.task_families
+      - benchmarks.${item.benchmark}.settings   # not its budgets: the base is evaluated once
       - dataset.image_size
     outs:
       - metrics/evaluate/${item.backbone}-${item.policy}-${item.benchmark}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
@@ -416,10 +416,10 @@ stages:
       - lerobot_policy_gift
       - tasks/evaluate.py
     params:
-      - evaluate.settings
       - evaluate.trials_per_task
       - evaluate.seed_offset
-      - benchmarks.${item.benchmark}
+      - benchmarks.${item.benchmark}.task_families
+      - benchmarks.${item.benchmark}.settings   # not its budgets: the base is evaluated once
       - dataset.image_size
     outs:
       - metrics/evaluate/${item.backbone}-${item.variant}-seed${item.training_seed}-${item.benchmark}-${evaluate.goal_source}-${goals.seed}.json: {cache: false}
@@ -446,10 +446,10 @@ stages:
       - lerobot_policy_gift
       - tasks/evaluate.py
     params:
-      - evaluate.settings
       - evaluate.trials_per_task
       - evaluate.seed_offset
-      - benchmarks.${item.benchmark}
+      - benchmarks.${item.benchmark}.task_families
+      - benchmarks.${item.benchmark}.settings   # not its budgets: the base is evaluated once
       - dataset.image_size
     outs:
       - metrics/evaluate/${item.backbone}-gift-${item.benchmark}-${item.source}-${goals.seed}.json: {cache: false}

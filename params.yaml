@@ -19,6 +19,7 @@ benchmarks:
       episodes_per_task: 30
       held_out_per_task: 10  # recorded on top and held out: the goal-information set (within-task shuffles)
       settings: {visual_matching: 0.5, variant_aggregation: 0.5}   # varied looks, as real datasets (docs/testbed.md)
+    settings: [visual_matching, variant_aggregation]   # evaluated in both (SIMPLER's VM and VA)
     pretrain: {}             # the pretrain and finetune sections' recipes ({}: none of this benchmark's own)
     finetune: {}
   metaworld:
@@ -130,8 +131,7 @@ goals:
     lr: 1.0e-3
 
 evaluate:
-  benchmarks: [tabletop, metaworld, metaworld_goal_hidden]
-  settings: [visual_matching, variant_aggregation]
+  benchmarks: [tabletop, metaworld, metaworld_goal_hidden]   # each in its own settings (benchmarks.<name>.settings)
   trials_per_task: 48         # 4x the 12 of f23bc03 (issue #14); see the README on what it costs
   seed_offset: 100000
   validation_seed_offset: 200000    # recipes are chosen on these seeds (run-stage evaluate --seeds validation)

@@ -119,8 +119,7 @@ class BenchmarkParams(Section):
 
     task_families: list[str] = Field(min_length=1)
     demos: DemoParams
-    # evaluation settings for this benchmark (default: evaluate.settings)
-    settings: list[Setting] | None = Field(default=None, min_length=1)
+    settings: list[Setting] = Field(min_length=1)   # the settings it is evaluated in
     # this benchmark's recipe where it differs from the pretrain / finetune sections (GIFT and its no-goal
     # twin share it, so they get the same budget); {}: the section's. Written out, as DVC tracks each key alone
     pretrain: BudgetOverride
@@ -266,7 +265,6 @@ class GoalParams(Section):
 
 class EvaluateParams(Section):
     benchmarks: list[str] = Field(min_length=1)
-    settings: list[Setting] = Field(min_length=1)
     trials_per_task: int = Field(ge=1)
     seed_offset: int = Field(ge=0)
     validation_seed_offset: int = Field(default=200000, ge=0)   # the seeds recipes are chosen on (`--seeds validation`)
@@ -275,6 +273,14 @@ class EvaluateParams(Section):
     policies: list[str] = Field(min_length=1)
     goal_source: GoalSource = "ours"
     extra_goal_sources: list[GoalSource] = []   # GIFT also evaluated with these goals on the full matrix
+
+    @model_validator(mode="before")
+    @classmethod
+    def _moved_settings(cls, raw):
+        if isinstance(raw, dict) and "settings" in raw:
+            raise ValueError("settings: now each benchmark's own (benchmarks.<name>.settings), which its "
+                             "evaluations track alone")
+        return raw
 
 
 class TableScope(Section):
@@ -449,8 +455,8 @@ class Params(Section):
         return self.backbone_init.get(backbone, "scratch")
 
     def settings_of(self, benchmark: str) -> list[str]:
-        """The settings `benchmark` is evaluated in: its own `settings`, else evaluate.settings."""
-        return benchmark_spec(self, benchmark).settings or self.evaluate.settings
+        """The settings `benchmark` is evaluated in (benchmarks.<name>.settings)."""
+        return benchmark_spec(self, benchmark).settings
 
     def demo_settings_of(self, benchmark: str) -> dict[str, float]:
         """The share of `benchmark`'s demos recorded in each setting: its `demos.settings`, else dataset.setting."""

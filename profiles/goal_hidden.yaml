@@ -28,7 +28,6 @@ goals:
   extra_seeds: []                # editing-seed robustness needs an editor source
 evaluate:
   benchmarks: [metaworld_goal_hidden]
-  settings: [visual_matching]
   extra_goal_sources: []
 ablations:
   benchmark: metaworld_goal_hidden

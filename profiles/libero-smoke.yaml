@@ -8,6 +8,7 @@ benchmarks:                     # replaces the default's
   libero:
     task_families: [open_the_middle_drawer_of_the_cabinet]
     demos: {episodes_per_task: 2}
+    settings: [visual_matching]
     pretrain: {}
     finetune: {}
 goals:
@@ -15,7 +16,6 @@ goals:
   extra_seeds: []
 evaluate:
   benchmarks: [libero]
-  settings: [visual_matching]
   trials_per_task: 1
   workers: 1
   goal_source: ours

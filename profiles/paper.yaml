@@ -6,6 +6,7 @@ benchmarks:
   tabletop:
     task_families: [pick, move_near, drawer, put_in_drawer, stack, put_on, put_in_basket]
     demos: {episodes_per_task: 1000}
+    settings: [visual_matching, variant_aggregation]
     pretrain: {}
     finetune: {}
 pretrain: {epochs: 1, batch_size: 256, lr: 1.0e-5}     # public checkpoints stand here at paper scale

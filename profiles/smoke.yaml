@@ -1,7 +1,8 @@
 # Overlay on params.yaml: the whole graph in a few minutes (the test suite's profile).
 profile: smoke
 benchmarks:                     # replaces the default's (tabletop only: Meta-World has tests of its own)
-  tabletop: {task_families: [pick, drawer], demos: {episodes_per_task: 6}, pretrain: {}, finetune: {}}
+  tabletop: {task_families: [pick, drawer], demos: {episodes_per_task: 6}, settings: [visual_matching],
+             pretrain: {}, finetune: {}}
 pretrain: {epochs: 3, batch_size: 32}
 finetune: {batch_size: 16, steps: null}   # one epoch: the suite stays fast
 backbones: [mini-cogact]
@@ -17,7 +18,6 @@ goals:
   extra_seeds: [22]
 evaluate:
   benchmarks: [tabletop]
-  settings: [visual_matching]
   trials_per_task: 2
   workers: 2                    # two mapped goal / rollout shards, as the default runs them
 ablations:

@@ -5,6 +5,7 @@ benchmarks:                     # replaces the default's
   tabletop:
     task_families: [pick, move_near, drawer, stack]
     demos: {episodes_per_task: 30}
+    settings: [visual_matching, variant_aggregation]
     pretrain: {}
     finetune: {}
 backbones: [mini-cogact]

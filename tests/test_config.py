@@ -114,14 +114,20 @@ def test_profiles_replace_the_benchmarks_mapping():
     assert smoke.editor.lora.rank == 32  # other sections still merge key by key
 
 
-def test_a_benchmark_may_narrow_the_evaluation_settings():
+def test_each_benchmark_names_its_evaluation_settings():
     params = load_params(ROOT / "params.yaml")
-    assert params.settings_of("tabletop") == params.evaluate.settings == ["visual_matching", "variant_aggregation"]
+    assert params.settings_of("tabletop") == ["visual_matching", "variant_aggregation"]
     assert params.settings_of("metaworld") == ["visual_matching"]
     raw = copy.deepcopy(RAW)
     raw["benchmarks"]["metaworld"]["settings"] = ["visual_match"]
     with pytest.raises(ConfigError, match=r"benchmarks\.metaworld\.settings"):
         validate_params(raw)
+    del raw["benchmarks"]["metaworld"]["settings"]
+    with pytest.raises(ConfigError, match=r"benchmarks\.metaworld\.settings: required key is missing"):
+        validate_params(raw)
+    moved = deep_merge(RAW, {"evaluate": {"settings": ["visual_matching"]}})   # where they were before
+    with pytest.raises(ConfigError, match=r"evaluate: .*now each benchmark's own \(benchmarks\.<name>\.settings\)"):
+        validate_params(moved)
 
 
 def test_a_benchmark_budget_replaces_only_its_own_keys():
@@ -202,7 +208,8 @@ def test_extra_training_seeds_are_new_distinct_seeds_of_gift_and_its_twin():
 
 def test_benchmark_names_are_checked():
     raw = deep_merge(RAW, {"benchmarks": {"tabletop": RAW["benchmarks"]["tabletop"], "simpler": {
-        "task_families": ["x"], "demos": {"episodes_per_task": 2}, "pretrain": {}, "finetune": {}}}})
+        "task_families": ["x"], "demos": {"episodes_per_task": 2}, "settings": ["visual_matching"], "pretrain": {},
+        "finetune": {}}}})
     with pytest.raises(ConfigError, match=r"benchmarks: unknown benchmark\(s\) \['simpler'\]"):
         validate_params(raw)
 
@@ -231,7 +238,8 @@ def test_every_stage_in_dvc_yaml_resolves_to_a_function():
 
 @pytest.mark.parametrize("overlay, key", [
     ({"backbones": ["mini-typo"]}, "backbones"),
-    ({"evaluate": {"settings": ["visual_match"]}}, "evaluate.settings"),
+    ({"benchmarks": {**RAW["benchmarks"], "tabletop": {**RAW["benchmarks"]["tabletop"], "settings": ["visual_match"]}}},
+     "benchmarks.tabletop.settings"),
     ({"dataset": {"setting": "variant_agregation"}}, "dataset.setting"),
     ({"ablations": {"setting": "vm"}}, "ablations.setting"),
     ({"variants": {"film": {"injection": "flim"}}}, "variants.film.injection"),

@@ -69,8 +69,8 @@ def test_a_suite_is_a_benchmark_name_in_params(tmp_path):
 
     params = yaml.safe_load(Path("params.yaml").read_text())
     params["benchmarks"] = {"libero_10": {"task_families": ["some_task"], "demos": {"episodes_per_task": 2},
-                                         "pretrain": {}, "finetune": {}}}
-    params = deep_merge(params, {"evaluate": {"benchmarks": ["libero_10"], "settings": ["visual_matching"]},
+                                         "settings": ["visual_matching"], "pretrain": {}, "finetune": {}}}
+    params = deep_merge(params, {"evaluate": {"benchmarks": ["libero_10"]},
                                  "ablations": {"benchmark": "libero_10", "goal_sources": []},
                                  "goal_quality": {"benchmark": "libero_10"}})
     path = tmp_path / "params.yaml"

@@ -398,14 +398,14 @@ def test_goal_quality_table_pairs_each_source_against_the_editors(tmp_path):
 
 def test_the_overhead_table_reads_the_goal_quality_setting():
     """The overhead runs on goal_quality's benchmark, so on its setting too (validated against that benchmark's
-    settings), not on evaluate.settings[0], which that benchmark may not be evaluated in."""
+    settings), not on the benchmark's first setting, which need not be it."""
     import copy
 
     from gift_core.config import validate_params
     from tasks.report import build_tables
 
     raw = copy.deepcopy(yaml.safe_load((ROOT / "params.yaml").read_text()))
-    raw["evaluate"]["settings"] = ["variant_aggregation", "visual_matching"]
+    raw["benchmarks"][raw["goal_quality"]["benchmark"]]["settings"] = ["variant_aggregation", "visual_matching"]
     params = validate_params(raw)
     assert params.goal_quality.setting == "visual_matching"
     overhead = next(t for t in build_tables(params, {}) if t.name == "overhead")

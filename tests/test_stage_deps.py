@@ -162,7 +162,7 @@ def test_a_benchmark_training_budget_is_not_a_param_of_its_recording_stages():
             tracked = [param for dep in stages[stage].deps if hasattr(dep, "params") for param in dep.params or []]
             assert f"benchmarks.{name}.pretrain" in tracked, tracked
             assert not any(f"benchmarks.{name}.finetune".startswith(param + ".") for param in tracked), tracked
-        for stage in (s for s in stages if s.startswith("evaluate@") and f"-base-{name}" in s):   # nor its evaluation
+        for stage in (s for s in stages if s.startswith("evaluate@") and s.endswith(f"-base-{name}")):   # nor its evaluation
             tracked = [param for dep in stages[stage].deps if hasattr(dep, "params") for param in dep.params or []]
             assert {f"benchmarks.{name}.task_families", f"benchmarks.{name}.settings"} <= set(tracked), tracked
             assert not any(f"benchmarks.{name}.finetune".startswith(param + ".") for param in tracked), tracked
