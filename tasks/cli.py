@@ -115,7 +115,8 @@ def run_stage(
     seed: Optional[int] = typer.Option(None),
     seeds: Optional[str] = typer.Option(None, help="evaluate, goals: `evaluation` (default) or `validation` seeds; "
                                         "goal_info: `held_out` (default) or `validation`"),
-    training_seed: Optional[int] = typer.Option(None, help="finetune, evaluate, goal_info: the run of extra_training_seeds"),
+    training_seed: Optional[int] = typer.Option(None, help="finetune, evaluate, goal_info: a run of "
+                                                "extra_training_seeds"),
     params_file: Optional[str] = typer.Option(None, "--params", help="params.yaml to load (default: ./params.yaml)"),
     profile: Optional[str] = typer.Option(None, help="overlay profiles/<name>.yaml (default: $GIFT_PROFILE)"),
 ):

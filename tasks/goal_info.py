@@ -26,8 +26,9 @@ def validation_episodes(params: Params, benchmark: str) -> list:
     held-out split holds (at least 10): the goal-information set recipes are chosen on."""
     spec = benchmark_spec(params, benchmark)
     return list(record_demos(benchmark, spec.task_families, setting=params.dataset.setting,
-                             episodes_per_task=max(10, spec.demos.held_out_per_task), image_size=params.dataset.image_size,
-                             seed=params.seed_offset_of("validation"), workers=params.evaluate.workers))
+                             episodes_per_task=max(10, spec.demos.held_out_per_task),
+                             image_size=params.dataset.image_size, seed=params.seed_offset_of("validation"),
+                             workers=params.evaluate.workers))
 
 
 @task(name="goal_info")
@@ -42,11 +43,12 @@ def goal_info(params: Params, backbone: str, benchmark: str, seeds: str = "held_
         raise ValueError(f"goal_info: unknown seeds {seeds!r}; valid: held_out, validation")
     trained_at = params.training_seed_of(training_seed)
     suffix = "" if training_seed is None else f"-seed{training_seed}"
-    with stage_run(params, "goal_info", f"goal_info-{backbone}-{benchmark}{suffix}" + ("" if seeds == "held_out" else "-validation"),
-                   tags={"backbone": backbone, "benchmark": benchmark, "eval_seeds": seeds,
-                         "training_seed": str(trained_at)}):
+    run_name = f"goal_info-{backbone}-{benchmark}{suffix}" + ("" if seeds == "held_out" else "-validation")
+    with stage_run(params, "goal_info", run_name, tags={"backbone": backbone, "benchmark": benchmark,
+                                                         "eval_seeds": seeds, "training_seed": str(trained_at)}):
         held_out = read_manifest(paths.split_dir(benchmark))["eval"]
-        variants = [paths.trained_variant(v, training_seed) for v in params.finetune.variants if params.variants[v].goal]
+        variants = [paths.trained_variant(v, training_seed) for v in params.finetune.variants
+                    if params.variants[v].goal]
 
         def policy(variant: str):
             return load_policy(paths.policy_dir(benchmark, backbone, variant))

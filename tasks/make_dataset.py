@@ -20,9 +20,10 @@ def make_dataset(params: Params, benchmark: str) -> dict:
     with stage_run(params, "make_dataset", f"make_dataset-{benchmark}", tags={"benchmark": benchmark},
                    log_params={**spec.model_dump(exclude={"seed"}), "data_seed": spec.seed,
                                "task_families": families.task_families, **families.demos.model_dump()}):
+        demos = families.demos
         episodes = record_demos(benchmark, families.task_families, setting=params.demo_settings_of(benchmark),
-                                episodes_per_task=families.demos.episodes_per_task + families.demos.held_out_per_task, image_size=spec.image_size,
-                                seed=spec.seed, wrist_camera=spec.wrist_camera,
+                                episodes_per_task=demos.episodes_per_task + demos.held_out_per_task,
+                                image_size=spec.image_size, seed=spec.seed, wrist_camera=spec.wrist_camera,
                                 workers=params.evaluate.workers)
         lengths: dict[str, list[int]] = {}
 
