@@ -1,8 +1,10 @@
 """Where along the episode does a training run fall behind? Closed loop on Meta-World reach-v3, validation seeds,
 GT goals: each policy's hand-to-target distance at fixed steps, the steps to first come within Meta-World's
 success radius (0.05), and success, paired by seed across policies.
-`python reach_traces.py REPO BACKBONE POLICY [POLICY ...]` (REPO: a pipeline repo with models/ and the
-validation GT goals, goals/index/gt-42-validation.json)."""
+`python reach_traces.py REPO BACKBONE POLICY[@N] [POLICY[@N] ...]` (REPO: a pipeline repo with models/ and the
+validation GT goals, goals/index/gt-42-validation.json); @N executes N actions of each chunk before the next
+inference instead of the policy's n_action_steps (a test-time knob)."""
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -23,7 +25,10 @@ specs = eval_specs("metaworld", ["reach-v3"], ["visual_matching"], 48, 200000)
 goals = load_goals(repo / paths.goal_index_path("gt", 42, "validation"), repo / paths.goal_set_cache("gt", 42, "validation"))
 traces = {}
 for name in policies:
-    policy = load_policy(repo / paths.policy_dir("metaworld", backbone, name)).eval()
+    folder, _, steps = name.partition("@")
+    policy = load_policy(repo / paths.policy_dir("metaworld", backbone, folder)).eval()
+    if steps:
+        policy.config = dataclasses.replace(policy.config, n_action_steps=int(steps))
     traces[name] = []
     for spec in tqdm(specs, desc=name):
         env = make_env(spec.benchmark, spec.task, spec.setting, 128)
@@ -37,7 +42,7 @@ for name in policies:
             done = terminated or truncated
         env.close()
         traces[name].append({"seed": spec.seed, "success": bool(info["success"]), "distance": distance})
-(Path(repo) / "reach_traces.json").write_text(json.dumps({"backbone": backbone, "traces": traces}))
+(Path(repo) / f"reach_traces-{backbone}.json").write_text(json.dumps({"backbone": backbone, "traces": traces}))
 print(f"{backbone}, reach-v3, validation seeds 200000..200047, GT goals; distance in m (mean over the 48 seeds; an "
       "episode that ended keeps its last distance)")
 print("| policy | success | " + " | ".join(f"step {c}" for c in CHECKPOINTS) + " | steps to 0.05 m (reached) |")
