@@ -52,6 +52,23 @@ print(f"done {time.perf_counter() - started:.1f}", flush=True)
 """
 
 
+def released_together(scripts: list[list[str]], clone: Path, env: dict, timeout: float) -> list[tuple[int, str, str]]:
+    """Run each `python -c` script (with its arguments) in `clone`; once every one has printed `ready`, create
+    `go`, which each waits for, so their next step starts at the same moment. (returncode, stdout, stderr) each."""
+    workers = [subprocess.Popen([sys.executable, "-c", *script], cwd=clone, env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True) for script in scripts]
+    try:
+        for worker in workers:
+            assert worker.stdout.readline().strip() == "ready", worker.communicate(timeout=60)[1][-3000:]
+        (clone / "go").touch()
+        outputs = [worker.communicate(timeout=timeout) for worker in workers]
+    finally:
+        for worker in workers:
+            if worker.poll() is None:
+                worker.kill()
+    return [(worker.returncode, out, err) for worker, (out, err) in zip(workers, outputs)]
+
+
 def test_concurrent_stage_processes_lose_no_run_metric_step_or_artifact(tmp_path, monkeypatch):
     clone = tmp_path / "clone"
     clone.mkdir()
@@ -61,22 +78,11 @@ def test_concurrent_stage_processes_lose_no_run_metric_step_or_artifact(tmp_path
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     with pipeline_run(params, "pipeline-concurrent") as parent:   # the store exists, as under `gift pipeline`
         env["GIFT_MLFLOW_PARENT_RUN"] = parent.info.run_id
-        workers = [subprocess.Popen([sys.executable, "-c", WORKER, str(w), str(RUNS), str(STEPS)], cwd=clone,
-                                    env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-                   for w in range(WORKERS)]
-        try:
-            for worker in workers:
-                line = worker.stdout.readline().strip()
-                assert line == "ready", worker.communicate(timeout=60)[1][-3000:]
-            (clone / "go").touch()
-            outputs = [worker.communicate(timeout=240) for worker in workers]
-        finally:
-            for worker in workers:
-                if worker.poll() is None:
-                    worker.kill()
-    for worker, (out, err) in zip(workers, outputs):
-        assert worker.returncode == 0 and out.split()[0] == "done", err[-3000:]
-    print("logging seconds per worker:", [out.split()[1] for out, _ in outputs])
+        outputs = released_together([[WORKER, str(w), str(RUNS), str(STEPS)] for w in range(WORKERS)], clone, env,
+                                    timeout=240)
+    for returncode, out, err in outputs:
+        assert returncode == 0 and out.split()[0] == "done", err[-3000:]
+    print("logging seconds per worker:", [out.split()[1] for _, out, _ in outputs])
 
     client = MlflowClient(tracking_uri=params.tracking.uri)
     experiment = client.get_experiment_by_name(params.tracking.experiment)
@@ -119,17 +125,7 @@ def test_stage_processes_that_open_a_fresh_store_at_once_all_start(tmp_path, mon
     shutil.copy(ROOT / "params.yaml", clone / "params.yaml")
     monkeypatch.chdir(clone)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    workers = [subprocess.Popen([sys.executable, "-c", FIRST_OPEN], cwd=clone, env=env, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True) for _ in range(3)]
-    try:
-        for worker in workers:
-            assert worker.stdout.readline().strip() == "ready", worker.communicate(timeout=60)[1][-3000:]
-        (clone / "go").touch()
-        outputs = [worker.communicate(timeout=120) for worker in workers]
-    finally:
-        for worker in workers:
-            if worker.poll() is None:
-                worker.kill()
-    for worker, (out, err) in zip(workers, outputs):
-        assert worker.returncode == 0, err[-3000:]
-    assert len({out.split()[1] for out, _ in outputs}) == 1   # one experiment, the same id for all
+    outputs = released_together([[FIRST_OPEN]] * 3, clone, env, timeout=120)
+    for returncode, _, err in outputs:
+        assert returncode == 0, err[-3000:]
+    assert len({out.split()[1] for _, out, _ in outputs}) == 1   # one experiment, the same id for all
