@@ -42,7 +42,7 @@ def goal_info(params: Params, backbone: str, benchmark: str, seeds: str = "held_
     if seeds not in ("held_out", "validation"):
         raise ValueError(f"goal_info: unknown seeds {seeds!r}; valid: held_out, validation")
     trained_at = params.training_seed_of(training_seed)
-    suffix = "" if training_seed is None else f"-seed{training_seed}"
+    suffix = paths.trained_variant("", training_seed)   # "" or "-seedK", as the policy folders are named
     run_name = f"goal_info-{backbone}-{benchmark}{suffix}" + ("" if seeds == "held_out" else "-validation")
     with stage_run(params, "goal_info", run_name, tags={"backbone": backbone, "benchmark": benchmark,
                                                          "eval_seeds": seeds, "training_seed": str(trained_at)}):
